@@ -1,0 +1,671 @@
+"""TLFSD: trajectory learning from successful and failed demonstrations, certified and batched.
+
+The model encodes each demonstration set by a GMM over ``(t, x)`` and GMR at ``T`` phases, and
+reproduces a trajectory under point constraints by minimising the quadratic TLFSD cost (see
+:mod:`tlfsd_torch.objective`) with a batched block-banded Cholesky (:mod:`tlfsd_torch.solver`).
+
+Where the paper's objective has no minimum (the failed term is concave), the failure weight is
+kept below the critical value ``eta*`` (the largest weight for which the Hessian is positive
+definite, found by bisection on batched factorisations), so every returned trajectory is the
+unique minimiser of a convex quadratic. How far below is chosen by a *divergence budget*: the
+largest ``eta`` whose solution stays within ``budget`` of the successful-only solution in the
+successful metric (``(X - X0)^T A (X - X0) <= budget * T``).
+
+The successful set may succeed in several ways (around an obstacle on either side): GMR
+conditioned on time averages such modes into an infeasible middle. When failed demonstrations
+are given, the model therefore also encodes candidate *modes* (clusters of successful demos),
+solves every candidate in one batch and keeps the one farthest from where the failed demos
+went and the successful ones did not.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import torch
+from torch import Tensor, nn
+
+from .constraints import (
+    ConstraintMode,
+    Constraints,
+    apply_penalty,
+    eliminate_matrix,
+    eliminate_rhs,
+    parse_constraints,
+    zero_pinned,
+)
+from .errors import (
+    ConstraintError,
+    DimensionMismatchError,
+    IndefiniteObjectiveError,
+    InputError,
+    NoDemonstrationsError,
+    NotFittedError,
+    TooFewPointsError,
+)
+from .gmm import fit_gmm, select_n_components
+from .gmr import gmr as gmr_fn
+from .objective import elastic_band, identity_stencil, quadratic_band, quadratic_value
+from .preprocess import Resampler, as_demo_set, phase
+from .solver import band_matvec, banded_cholesky
+
+__all__ = ["TLFSD", "Encoding"]
+
+CovarianceKind = Literal["moment", "paper"]
+ModeSelection = Literal["auto", "none"]
+
+# failure-weight fractions of eta* tried by the divergence-budget search (dense near the knife edge)
+_FAILED_ONLY_FRACTION = 0.9
+_FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99)
+
+
+@dataclass
+class Encoding:
+    """GMR of one demonstration set (or one mode of it) at the model's ``T`` phases.
+
+    Attributes
+    ----------
+    mean : Tensor
+        ``(T, n)`` GMR mean, in the data's units.
+    cov : Tensor
+        ``(T, n, n)`` GMR covariance, units squared.
+    precision : Tensor
+        ``(T, n, n)`` its inverse.
+    members : tuple[int, ...]
+        Indices of the demonstrations it encodes.
+    n_components : int
+        Number of GMM components.
+    """
+
+    mean: Tensor
+    cov: Tensor
+    precision: Tensor
+    members: tuple[int, ...]
+    n_components: int
+
+
+@dataclass
+class _Plan:
+    """What depends on the constraint *indices* only (cached per index set)."""
+
+    A: Tensor  # (C, T, p+1, n, n) successful + elastic band
+    a: Tensor  # (C, T, n)
+    F: Tensor  # (C, T, p+1, n, n) weighted failed band
+    f: Tensor  # (C, T, n)
+    eta_critical: Tensor  # (C,)
+    etas: Tensor  # (C, G) failure weights tried
+    factor: Any  # BandedCholesky over (C, G)
+    extra: dict = field(default_factory=dict)
+
+
+class TLFSD(nn.Module):
+    """Learn a trajectory from successful and failed demonstrations.
+
+    Parameters
+    ----------
+    n_components : int or "bic"
+        GMM components per set; ``"bic"`` picks K in ``k_range`` by BIC (all K in one batched EM).
+    n_points : int
+        Number of points ``T`` of the resampled demonstrations and of every reproduction.
+    k_range : (int, int)
+        Candidate K (inclusive) for ``n_components="bic"``.
+    covariance : {"moment", "paper"}
+        GMR covariance: law of total variance, or the paper's ``sum beta_k^2 C_k``.
+    resample : {"arclength", "time"} or callable
+        How demonstrations of different lengths are brought to ``n_points``.
+    smoothness : float
+        Scale-free elastic weight. The paper's ``lambda`` is ``smoothness * (T - 1)^2 / s2`` with
+        ``s2`` the mean per-coordinate GMR variance of the (mode of the) successful set, so the
+        result does not depend on units or on ``T``. ``smoothness`` is the squared correlation length
+        in phase units where the GMR variance is average: 0.01 lets a displaced start return to the
+        demonstrated path over about 10% of the motion.
+    lam : float, optional
+        A raw paper ``lambda`` (overrides ``smoothness``; then results depend on units and ``T``).
+    eta : float, optional
+        Upper bound on the failure weight (the paper uses 1). ``None``: no bound but ``eta*``.
+    failure_strength : float in [0, 1), optional
+        Use ``eta = failure_strength * eta*`` (capped at ``eta``) instead of the divergence budget.
+    divergence_budget : float
+        Budget of the default ``eta`` choice: the reproduction may move ``budget * T`` (squared
+        successful-metric units) away from the successful-only one.
+    strict : bool
+        Paper mode: use ``eta`` (default 1) as given, no modes, and raise
+        :class:`~tlfsd_torch.errors.IndefiniteObjectiveError` naming ``eta*`` when the objective
+        has no minimum.
+    constraint_mode : {"exact", "penalty"}
+        Eliminate constrained points exactly, or the paper's penalty ``1/(2 rho)|x - c|^2``.
+    penalty : float
+        Penalty weight ``1/(2 rho)`` relative to the largest successful precision (``"penalty"``).
+    modes : {"auto", "none"}
+        ``"auto"``: with failed demos and several successful ones, also try clusters of successful
+        demos as separate modes and keep the one that best avoids the failed set.
+    reg_covar : float
+        GMM covariance regularisation, relative to the data variance per coordinate.
+    dtype, device
+        Of every tensor the model holds and returns (float64 by default).
+    """
+
+    def __init__(
+        self,
+        n_components: int | Literal["bic"] = "bic",
+        n_points: int = 100,
+        *,
+        k_range: tuple[int, int] = (1, 8),
+        covariance: CovarianceKind = "moment",
+        resample: Resampler = "arclength",
+        smoothness: float = 0.01,
+        lam: float | None = None,
+        eta: float | None = None,
+        failure_strength: float | None = None,
+        divergence_budget: float = 1.0,
+        strict: bool = False,
+        constraint_mode: ConstraintMode = "exact",
+        penalty: float = 1e6,
+        modes: ModeSelection = "auto",
+        reg_covar: float = 1e-4,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str | None = None,
+    ):
+        super().__init__()
+        if not isinstance(n_points, int) or n_points < 3:
+            raise TooFewPointsError(f"n_points={n_points!r}: a reproduction needs at least 3 points")
+        if n_components != "bic" and (not isinstance(n_components, int) or n_components < 1):
+            raise InputError(f"n_components must be a positive int or 'bic', got {n_components!r}")
+        if failure_strength is not None and not 0.0 <= failure_strength < 1.0:
+            raise InputError(f"failure_strength must be in [0, 1) (a fraction of eta*), got {failure_strength}")
+        if covariance not in ("moment", "paper"):
+            raise InputError(f"covariance must be 'moment' or 'paper', got {covariance!r}")
+        if constraint_mode not in ("exact", "penalty"):
+            raise InputError(f"constraint_mode must be 'exact' or 'penalty', got {constraint_mode!r}")
+        if modes not in ("auto", "none"):
+            raise InputError(f"modes must be 'auto' or 'none', got {modes!r}")
+        if smoothness <= 0 and lam is None:
+            raise InputError(f"smoothness must be positive, got {smoothness}")
+        self.n_components = n_components
+        self.n_points = n_points
+        self.k_range = k_range
+        self.covariance = covariance
+        self.resample = resample
+        self.smoothness = float(smoothness)
+        self.lam = lam
+        self.eta = (1.0 if eta is None else float(eta)) if strict else eta
+        self.failure_strength = failure_strength
+        self.divergence_budget = float(divergence_budget)
+        self.strict = strict
+        self.constraint_mode = constraint_mode
+        self.penalty = penalty
+        self.modes = "none" if strict else modes
+        self.reg_covar = reg_covar
+        self.dtype = dtype
+        self._device = torch.device(device) if device is not None else torch.device("cpu")
+        self._fitted = False
+        self._plans: dict[tuple, _Plan] = {}
+
+    # ------------------------------------------------------------------ fitting
+    @property
+    def device(self) -> torch.device:
+        return self._device
+
+    def fit(self, successful: Any = None, failed: Any = None) -> TLFSD:
+        """Encode the demonstration sets.
+
+        Parameters
+        ----------
+        successful, failed : None, sequence of array-likes ``(T_i, n)`` or array-like ``(M, T, n)``
+            Either may be empty, not both. Demonstrations of any length are resampled to
+            ``n_points`` with the model's resampler.
+
+        Returns
+        -------
+        TLFSD
+            ``self``.
+        """
+        kw = dict(n_points=self.n_points, resampler=self.resample, dtype=self.dtype, device=self.device)
+        S = as_demo_set(successful, name="successful", **kw)
+        F = as_demo_set(failed, name="failed", n_dims=S.shape[-1] if S.shape[0] else None, **kw)
+        if S.shape[0] == 0 and F.shape[0] == 0:
+            raise NoDemonstrationsError(
+                "no demonstrations: give at least one successful or one failed demonstration to fit()"
+            )
+        if S.shape[0] and F.shape[0] and S.shape[-1] != F.shape[-1]:
+            raise DimensionMismatchError(
+                f"successful demos have n={S.shape[-1]} coordinates, failed ones n={F.shape[-1]}"
+            )
+        self.successful_ = S
+        self.failed_ = F
+        self.n_dims_ = int((S if S.shape[0] else F).shape[-1])
+        self.t_ = phase(self.n_points, dtype=self.dtype, device=self.device)
+        allpts = torch.cat([S, F]).reshape(-1, self.n_dims_)
+        self.scale_ = float(torch.sqrt(((allpts - allpts.mean(0)) ** 2).sum(-1).mean()).clamp_min(1e-300))
+
+        groups: list[tuple[int, ...]] = []
+        if S.shape[0]:
+            groups.append(tuple(range(S.shape[0])))
+            if self.modes == "auto" and F.shape[0] and S.shape[0] > 1:
+                groups += [g for g in self._mode_candidates(S) if g != groups[0]]
+        sets = [S[list(g)] for g in groups] + ([F] if F.shape[0] else [])
+        encs = self._encode(sets, groups + ([tuple(range(F.shape[0]))] if F.shape[0] else []))
+        self.encodings_ = encs[: len(groups)]
+        self.failed_encoding_ = encs[len(groups)] if F.shape[0] else None
+        self._hazard_points()
+        self._plans = {}
+        self._fitted = True
+        return self
+
+    def _mode_candidates(self, S: Tensor) -> list[tuple[int, ...]]:
+        """Clusters of successful demos (every node of an average-linkage dendrogram)."""
+        from scipy.cluster.hierarchy import linkage
+
+        M = S.shape[0]
+        X = S.reshape(M, -1).cpu().numpy()
+        Z = linkage(X / math.sqrt(S.shape[1]), method="average")
+        clusters: list[tuple[int, ...]] = [(i,) for i in range(M)]
+        for a, b, _, _ in Z:
+            clusters.append(tuple(sorted(clusters[int(a)] + clusters[int(b)])))
+        return list(dict.fromkeys(clusters))  # unique, dendrogram order
+
+    def _encode(self, sets: list[Tensor], members: list[tuple[int, ...]]) -> list[Encoding]:
+        """Fit one GMM per set (all sets and all candidate K in one batched EM) and run GMR."""
+        T, n = self.n_points, self.n_dims_
+        Nmax = max(s.shape[0] for s in sets) * T
+        X = torch.zeros(len(sets), Nmax, 1 + n, dtype=self.dtype, device=self.device)
+        W = torch.zeros(len(sets), Nmax, dtype=self.dtype, device=self.device)
+        for i, s in enumerate(sets):
+            N = s.shape[0] * T
+            X[i, :N, 0] = self.t_.repeat(s.shape[0])
+            X[i, :N, 1:] = s.reshape(-1, n)
+            W[i, :N] = 1.0
+        if self.n_components == "bic":
+            Ks = list(range(self.k_range[0], self.k_range[1] + 1))
+            params = fit_gmm(X, Ks, sample_weight=W, reg_covar=self.reg_covar)
+            params = select_n_components(params, "bic", n_candidates=len(Ks))
+        else:
+            params = fit_gmm(X, int(self.n_components), sample_weight=W, reg_covar=self.reg_covar)
+        mean, cov = gmr_fn(params, self.t_, in_dims=1, covariance=self.covariance)
+        cov = 0.5 * (cov + cov.transpose(-1, -2))
+        prec = torch.linalg.inv(cov)
+        prec = 0.5 * (prec + prec.transpose(-1, -2))
+        ks = params.n_components()
+        out = []
+        for i in range(len(sets)):
+            out.append(Encoding(mean[i], cov[i], prec[i], members[i], int(ks[i])))
+        return out
+
+    def _hazard_points(self) -> None:
+        """Failed-demo points far from every successful demo: where the failed ones went wrong."""
+        F = self.failed_
+        if F.shape[0] == 0:
+            self.hazard_ = None
+            return
+        fp = F.reshape(-1, self.n_dims_)
+        if self.successful_.shape[0] == 0:
+            self.hazard_ = fp
+            return
+        sp = self.successful_.reshape(-1, self.n_dims_)
+        d = torch.cdist(fp, sp).min(1).values
+        keep = d > 0.5 * d.max()
+        self.hazard_ = fp[keep] if keep.any() else fp
+
+    def _check_fitted(self) -> None:
+        if not self._fitted:
+            raise NotFittedError("call fit(successful=..., failed=...) before using the model")
+
+    # ------------------------------------------------------------------ public queries
+    def gmr(self, which: Literal["successful", "failed"] = "successful", mode: int = 0) -> tuple[Tensor, Tensor]:
+        """GMR mean ``(T, n)`` and covariance ``(T, n, n)`` of a set at the model's phases.
+
+        ``mode`` selects a mode of the successful set (``info["mode"]`` of a reproduction); mode 0
+        is the whole set.
+        """
+        self._check_fitted()
+        if which == "successful":
+            if not self.encodings_:
+                raise InputError("the model was fitted without successful demonstrations")
+            e = self.encodings_[mode]
+        elif which == "failed":
+            if self.failed_encoding_ is None:
+                raise InputError("the model was fitted without failed demonstrations")
+            e = self.failed_encoding_
+        else:
+            raise InputError(f"which must be 'successful' or 'failed', got {which!r}")
+        return e.mean.clone(), e.cov.clone()
+
+    @property
+    def modes_(self) -> list[tuple[int, ...]]:
+        """Successful-demo indices of every mode (mode 0 is the whole set)."""
+        self._check_fitted()
+        return [e.members for e in self.encodings_]
+
+    # ------------------------------------------------------------------ the objective
+    def _lambda(self, c: int) -> float:
+        if self.lam is not None:
+            return float(self.lam)
+        ref = self.encodings_[c] if self.encodings_ else self.failed_encoding_
+        s2 = float(torch.diagonal(ref.cov, dim1=-2, dim2=-1).mean())
+        return self.smoothness * (self.n_points - 1) ** 2 / s2
+
+    def _failed_weight(self, c: int | None, ref_line: Tensor | None = None) -> Tensor:
+        """The paper's local dissimilarity ``w_t = |m_s - m_f| / max_t |m_s - m_f|``, ``(T,)`` or ``(R, T)``."""
+        mf = self.failed_encoding_.mean
+        ms = self.encodings_[c].mean if c is not None else ref_line
+        d = torch.linalg.vector_norm(ms - mf, dim=-1)
+        return d / d.amax(-1, keepdim=True).clamp_min(torch.finfo(d.dtype).tiny)
+
+    def _terms(self, ref_line: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, list[float], Tensor]:
+        """Bands of every candidate: successful + elastic ``A, a`` and weighted failed ``F, f``.
+
+        Returns ``A (C, T, p+1, n, n)``, ``a (C, T, n)``, ``F``, ``f``, the lambdas and ``w (C, T)``.
+        With no successful set, ``C`` is the batch ``R`` of the reference lines.
+        """
+        T, n, p = self.n_points, self.n_dims_, 1
+        I = identity_stencil(T, dtype=self.dtype, device=self.device)
+        if self.encodings_:
+            C = len(self.encodings_)
+            P = torch.stack([e.precision for e in self.encodings_])
+            m = torch.stack([e.mean for e in self.encodings_])
+            lams = [self._lambda(c) for c in range(C)]
+            A, a = quadratic_band(I, P, m, p=p)
+            A = A + elastic_band(T, n, torch.tensor(lams, dtype=self.dtype, device=self.device), p=p,
+                                 dtype=self.dtype, device=self.device)
+            w = (torch.stack([self._failed_weight(c) for c in range(C)]) if self.failed_encoding_ is not None
+                 else torch.zeros(C, T, dtype=self.dtype, device=self.device))
+        else:
+            C = ref_line.shape[0]
+            lams = [self._lambda(0)] * C
+            A = elastic_band(T, n, torch.full((C,), lams[0], dtype=self.dtype, device=self.device), p=p,
+                             dtype=self.dtype, device=self.device)
+            a = torch.zeros(C, T, n, dtype=self.dtype, device=self.device)
+            w = self._failed_weight(None, ref_line)
+        if self.failed_encoding_ is not None:
+            fe = self.failed_encoding_
+            F, f = quadratic_band(I, fe.precision.expand(C, T, n, n), fe.mean.expand(C, T, n), w, p=p)
+        else:
+            F = torch.zeros_like(A)
+            f = torch.zeros_like(a)
+        return A, a, F, f, lams, w
+
+    def _matrix(self, H: Tensor, cons: Constraints) -> Tensor:
+        """Apply the constraint treatment to the matrix part."""
+        if self.constraint_mode == "exact":
+            return eliminate_matrix(H, cons.index)
+        return apply_penalty(H, H.new_zeros(H.shape[:-3] + H.shape[-1:]), cons.index, cons.value[:1],
+                             self._penalty_weight())[0]
+
+    def _rhs(self, H: Tensor, h: Tensor, cons: Constraints) -> Tensor:
+        """Right-hand sides ``(..., T, n, R)`` for the ``R`` constraint values (``H`` before elimination)."""
+        if self.constraint_mode == "exact":
+            return eliminate_rhs(H, h, cons.index, cons.value)
+        return apply_penalty(H, h, cons.index, cons.value, self._penalty_weight())[1]
+
+    def _penalty_weight(self) -> float:
+        ref = self.encodings_[0] if self.encodings_ else self.failed_encoding_
+        return self.penalty * float(torch.linalg.eigvalsh(ref.precision).amax())
+
+    def _critical_eta(self, A: Tensor, F: Tensor, cons: Constraints) -> Tensor:
+        """Largest ``eta`` with ``A - eta F`` positive definite under the constraints, ``(C,)``.
+
+        Bisection on batched factorisations (16 candidates per round): a log-spaced bracket under
+        a block-local Rayleigh bound, then linear refinement to 1e-9 relative. At the returned
+        value the factorisation succeeds, so ``eta*`` is certified from below. ``inf`` where the
+        failed term vanishes.
+        """
+        C, n = A.shape[0], self.n_dims_
+        Ae = self._matrix(A, cons)
+        Fe = zero_pinned(F, cons.index) if self.constraint_mode == "exact" else F
+        # eta* <= 1 / lambda_max(A_tt^{-1} F_tt) for every t (a Rayleigh quotient on one block)
+        L, _ = torch.linalg.cholesky_ex(Ae[:, :, 0])
+        eye = torch.eye(n, dtype=A.dtype, device=A.device).expand_as(L)
+        Li = torch.linalg.solve_triangular(L, eye, upper=False)
+        Mloc = Li @ Fe[:, :, 0] @ Li.transpose(-1, -2)
+        lmax = torch.linalg.eigvalsh(0.5 * (Mloc + Mloc.transpose(-1, -2)))[..., -1].amax(-1)
+        has_f = lmax > 1e-300
+        hi = torch.where(has_f, 1.0 / lmax.clamp_min(1e-300), torch.ones_like(lmax))
+        lo = torch.zeros_like(hi)
+        G = 16
+        ar = torch.arange(G, device=A.device)
+        for rnd in range(12):
+            if rnd == 0:
+                etas = hi[:, None] * torch.logspace(-12, 0, G, dtype=A.dtype, device=A.device)
+            else:
+                frac = torch.linspace(0, 1, G + 2, dtype=A.dtype, device=A.device)[1:-1]
+                etas = lo[:, None] + (hi - lo)[:, None] * frac
+            ok = banded_cholesky(Ae[:, None] - etas[..., None, None, None, None] * Fe[:, None]).ok
+            first_bad = torch.where(~ok, ar, G).amin(-1)
+            below = (first_bad - 1).clamp(min=0)
+            lo = torch.where(first_bad > 0, etas.gather(1, below[:, None])[:, 0], lo)
+            hi = torch.where(first_bad < G, etas.gather(1, first_bad.clamp(max=G - 1)[:, None])[:, 0], hi)
+            if bool(((hi - lo) <= 1e-9 * hi).all()):
+                break
+        return torch.where(has_f, lo, torch.full_like(lo, math.inf))
+
+    def _plan(self, cons: Constraints, ref_line: Tensor | None = None) -> _Plan:
+        """Factorisations that depend on the constraint indices only; cached per index set."""
+        key = (cons.key, self.constraint_mode)
+        # the plan depends on fitted buffers and constraint indices only; values enter the rhs
+        cacheable = ref_line is None
+        if cacheable and key in self._plans:
+            return self._plans[key]
+        A, a, F, f, lams, w = self._terms(ref_line)
+        C = A.shape[0]
+        if self.failed_encoding_ is None:
+            eta_c = torch.full((C,), math.inf, dtype=self.dtype, device=self.device)
+            etas = torch.zeros(C, 1, dtype=self.dtype, device=self.device)
+        else:
+            eta_c = self._critical_eta(A, F, cons)
+            if self.strict:
+                etas = torch.full((C, 1), float(self.eta), dtype=self.dtype, device=self.device)
+            else:
+                if self.failure_strength is not None:
+                    fr = torch.tensor([self.failure_strength], dtype=self.dtype, device=self.device)
+                elif not self.encodings_:
+                    fr = torch.tensor([_FAILED_ONLY_FRACTION], dtype=self.dtype, device=self.device)
+                else:
+                    fr = torch.tensor(_FRACTIONS, dtype=self.dtype, device=self.device)
+                finite = torch.isfinite(eta_c)
+                base = torch.where(finite, eta_c, torch.zeros_like(eta_c))
+                etas = base[:, None] * fr
+                if self.eta is not None:
+                    etas = etas.clamp(max=float(self.eta))
+        H = A[:, None] - etas[..., None, None, None, None] * F[:, None]
+        factor = banded_cholesky(self._matrix(H, cons))
+        if self.strict and not bool(factor.ok.all()):
+            ec = float(eta_c.min())
+            raise IndefiniteObjectiveError(
+                f"the TLFSD objective has no minimum at eta={self.eta:g}: its Hessian is indefinite for "
+                f"any eta above eta*={ec:.6g}. Use eta < {ec:.6g} (e.g. TLFSD(strict=True, eta={0.9 * ec:.4g})), "
+                "or strict=False to let the model choose a bounded failure weight.",
+                eta=float(self.eta), eta_critical=ec,
+            )
+        if not bool(factor.ok.all()):  # cannot happen below eta*, but never hand out an unbounded solve
+            raise IndefiniteObjectiveError("internal: a failure weight below eta* did not factor", eta_critical=float(eta_c.min()))
+        plan = _Plan(A=A, a=a, F=F, f=f, eta_critical=eta_c, etas=etas, factor=factor,
+                     extra={"lams": lams, "w": w, "H": H})
+        if cacheable:
+            self._plans[key] = plan
+        return plan
+
+    def reproduce(self, constraints: dict | None = None, *, return_info: bool = False):
+        """Reproduce a trajectory under point constraints.
+
+        Parameters
+        ----------
+        constraints : dict {int: array-like}
+            Time index (negative allowed) -> point ``(n,)`` or batch of points ``(B, n)``. All
+            batched points must share ``B``; single points are broadcast.
+        return_info : bool
+            Also return a dict: ``eta`` (failure weight used), ``eta_critical`` (``eta*``),
+            ``failure_strength`` (``eta / eta*``), ``smoothness`` (the ``lambda`` used), ``mode``
+            (successful mode used, see :meth:`gmr`), ``failed_weight`` (the ``w_t``),
+            ``constraint_error`` (max distance to a constraint, data units), ``positive_definite``,
+            ``time_s``. Batched calls give tensors of length ``B``.
+
+        Returns
+        -------
+        Tensor
+            ``(n_points, n)``, or ``(B, n_points, n)`` for batched constraints.
+        """
+        self._check_fitted()
+        t0 = time.perf_counter()
+        T, n = self.n_points, self.n_dims_
+        cons = parse_constraints(constraints, T, n, dtype=self.dtype, device=self.device)
+        R = cons.value.shape[0]
+        ref_line = None
+        if not self.encodings_:
+            if cons.index.numel() == 0:
+                raise ConstraintError("a model fitted on failed demos only needs at least one constraint (e.g. {0: start, -1: goal})")
+            ref_line = self._reference_line(cons)
+        plan = self._plan(cons, ref_line)
+        C, G = plan.etas.shape
+        H = plan.extra["H"]
+        h = plan.a[:, None] - plan.etas[..., None, None] * plan.f[:, None]  # (C, G, T, n)
+        rhs = self._rhs(H, h, cons)  # (C, G, T, n, R)
+        ar = torch.arange(R, device=self.device)
+        if ref_line is not None:
+            # failed-only: candidate r is the problem of constraint set r (its own reference line)
+            Xout = plan.factor.solve(rhs[ar, :, :, :, ar])[:, 0]  # (R, T, n)
+            cidx = torch.zeros(R, dtype=torch.long, device=self.device)
+            gsel = torch.zeros(R, dtype=torch.long, device=self.device)
+            eta_used = plan.etas[ar, 0]
+            eta_crit = plan.eta_critical
+        else:
+            X = plan.factor.solve(rhs).permute(0, 1, 4, 2, 3)  # (C, G, R, T, n)
+            g = self._budget_choice(plan, X)  # (C, R)
+            Xc = X.gather(1, g[:, None, :, None, None].expand(C, 1, R, T, n))[:, 0]  # (C, R, T, n)
+            cidx = self._select_mode(Xc)  # (R,)
+            Xout = Xc[cidx, ar]
+            gsel = g[cidx, ar]
+            eta_used = plan.etas[cidx, gsel]
+            eta_crit = plan.eta_critical[cidx]
+        if not torch.isfinite(Xout).all():
+            raise FloatingPointError("non-finite reproduction; please report this with your data")
+        if not cons.batched:
+            Xout = Xout[0]
+        if not return_info:
+            return Xout
+        Xb = Xout if cons.batched else Xout[None]
+        err = (Xb[:, cons.index] - cons.value).norm(dim=-1).amax(-1) if cons.index.numel() else Xb.new_zeros(R)
+        lams = torch.tensor(plan.extra["lams"], dtype=self.dtype, device=self.device)[cidx]
+        w = plan.extra["w"][cidx]
+
+        def out(v):
+            return v if cons.batched else v[0]
+
+        info = {
+            "eta": out(eta_used),
+            "eta_critical": out(eta_crit),
+            "failure_strength": out(torch.where(torch.isfinite(eta_crit) & (eta_crit > 0), eta_used / eta_crit,
+                                                torch.zeros_like(eta_used))),
+            "smoothness": out(lams),
+            "mode": out(cidx),
+            "mode_members": [self.encodings_[int(c)].members if self.encodings_ else () for c in cidx.tolist()]
+            if cons.batched else (self.encodings_[int(cidx[0])].members if self.encodings_ else ()),
+            "failed_weight": out(w),
+            "constraint_error": out(err),
+            "positive_definite": True,
+            "constraint_mode": self.constraint_mode,
+            "time_s": time.perf_counter() - t0,
+        }
+        return Xout, info
+
+    def _reference_line(self, cons: Constraints) -> Tensor:
+        """Straight line between the first and last constraint, ``(R, T, n)`` (failed-only models)."""
+        first, last = cons.value[:, 0], cons.value[:, -1]
+        s = self.t_[None, :, None]
+        return first[:, None] * (1 - s) + last[:, None] * s
+
+    def _budget_choice(self, plan: _Plan, X: Tensor) -> Tensor:
+        """Index into the eta grid of each candidate and problem, ``(C, R)``.
+
+        The largest ``eta`` whose solution stays within the divergence budget of the
+        successful-only one: ``(X - X0)^T A (X - X0) <= budget * T``, ``A`` the successful and
+        elastic Hessian. ``D(eta)`` grows with ``eta`` (a trust-region path), so this is the root
+        of ``D(eta) = budget * T`` on the grid.
+        """
+        C, G, R, T, n = X.shape
+        if G == 1:
+            return torch.zeros(C, R, dtype=torch.long, device=X.device)
+        d = (X - X[:, :1]).permute(0, 1, 3, 4, 2)  # (C, G, T, n, R)
+        Ad = band_matvec(plan.A[:, None], d)
+        D = (d * Ad).sum(dim=(2, 3))  # (C, G, R)
+        ok = D <= self.divergence_budget * T
+        gi = torch.arange(G, device=X.device)[None, :, None].expand(C, G, R)
+        return torch.where(ok, gi, torch.zeros_like(gi)).amax(1)
+
+    def _select_mode(self, Xc: Tensor) -> Tensor:
+        """Among candidate modes ``(C, R, T, n)``, the one that keeps farthest from the hazard.
+
+        The hazard is the part of the failed demos far from every successful demo. Score: the
+        mean over time of the distance to the nearest hazard point, clipped at the hazard's own
+        spread (so only closeness counts). Ties (within 5%) go to the larger mode.
+        """
+        C, R = Xc.shape[:2]
+        if C == 1 or self.hazard_ is None:
+            return torch.zeros(R, dtype=torch.long, device=Xc.device)
+        hz = self.hazard_
+        d = torch.cdist(Xc.reshape(C * R, -1, self.n_dims_), hz[None].expand(C * R, *hz.shape)).amin(-1)
+        d = d.reshape(C, R, -1)
+        cap = self._hazard_cap()
+        score = d.clamp(max=cap).mean(-1)  # (C, R)
+        size = torch.tensor([len(e.members) for e in self.encodings_], dtype=Xc.dtype, device=Xc.device)
+        best = score.amax(0, keepdim=True)
+        near = score >= 0.95 * best
+        pref = torch.where(near, size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))
+        return pref.argmax(0)
+
+    def _hazard_cap(self) -> float:
+        sp = self.successful_.reshape(-1, self.n_dims_)
+        return float(torch.cdist(self.hazard_, sp).amin(1).median())
+
+    def objective(self, X: Any, constraints: dict | None = None, *, eta: float | None = None,
+                  mode: int | None = None) -> Tensor:
+        """The TLFSD cost ``J(X)`` as a differentiable tensor.
+
+        ``J = sum_t (x_t - m_s)^T P_s (x_t - m_s) - eta sum_t w_t (x_t - m_f)^T P_f (x_t - m_f)
+        + (lambda / 2) sum_t |x_t - x_{t-1}|^2`` (+ the penalty terms in ``"penalty"`` mode).
+        ``eta`` and ``mode`` default to what :meth:`reproduce` uses for these constraints.
+
+        Parameters
+        ----------
+        X : array-like ``(T, n)`` or ``(B, T, n)``
+        constraints : dict, optional
+            As for :meth:`reproduce` (single points).
+
+        Returns
+        -------
+        Tensor
+            ``()`` or ``(B,)``.
+        """
+        self._check_fitted()
+        Xt = X if isinstance(X, Tensor) else torch.as_tensor(X, dtype=self.dtype, device=self.device)
+        T, n = self.n_points, self.n_dims_
+        if Xt.shape[-2:] != (T, n):
+            raise DimensionMismatchError(f"X has shape {tuple(Xt.shape)}; expected (..., {T}, {n})")
+        cons = parse_constraints(constraints, T, n, dtype=self.dtype, device=self.device)
+        if eta is None or mode is None:
+            with torch.no_grad():
+                _, info = self.reproduce(constraints, return_info=True)
+            eta = float(info["eta"]) if eta is None else eta
+            mode = int(info["mode"]) if mode is None else mode
+        I = identity_stencil(T, dtype=self.dtype, device=self.device)
+        lam = self._lambda(mode)
+        J = 0.5 * lam * (torch.diff(Xt, dim=-2) ** 2).sum(dim=(-1, -2))
+        if self.encodings_:
+            e = self.encodings_[mode]
+            J = J + quadratic_value(I, e.precision, e.mean, Xt)
+            w = self._failed_weight(mode) if self.failed_encoding_ is not None else None
+        else:
+            w = self._failed_weight(None, self._reference_line(cons))[0]
+        if self.failed_encoding_ is not None and eta:
+            fe = self.failed_encoding_
+            J = J - eta * quadratic_value(I, fe.precision, fe.mean, Xt, w)
+        if self.constraint_mode == "penalty" and cons.index.numel():
+            J = J + self._penalty_weight() * ((Xt[..., cons.index, :] - cons.value[0]) ** 2).sum(dim=(-1, -2))
+        return J
+
+    def extra_repr(self) -> str:
+        return (f"n_components={self.n_components!r}, n_points={self.n_points}, smoothness={self.smoothness}, "
+                f"strict={self.strict}, constraint_mode={self.constraint_mode!r}, modes={self.modes!r}")
+

@@ -1,0 +1,635 @@
+"""Batched, differentiable Cholesky factorisation of symmetric block-banded matrices.
+
+The TLFSD objective is quadratic in the trajectory, so its optimum solves ``H X = b`` with ``H`` a
+symmetric block-banded matrix: ``T x T`` blocks of size ``n x n`` and block bandwidth ``p``
+(1 for the Cartesian and tangent terms, 2 with the Laplacian). This module factors such matrices
+in time linear in ``T``, batched over arbitrary leading dimensions, with torch autograd working
+through every step.
+
+Storage ("lower band")
+----------------------
+``Hb`` has shape ``(..., T, p+1, n, n)`` with ``Hb[..., t, j] = H[block t, block t-j]``;
+``H[block t-j, block t]`` is its transpose. Entries with ``t - j < 0`` are ignored. The diagonal
+blocks ``Hb[..., t, 0]`` are symmetrised, ``(B + B^T) / 2``, so that ``H`` is symmetric whatever
+is stored there (and gradients with respect to them are symmetric).
+
+Algorithm
+---------
+``p`` consecutive time steps are grouped into super-blocks of size ``m = p n`` (``T`` is padded
+up to a multiple of ``p`` with identity blocks), which makes ``H`` block *tridiagonal*. That is
+factored by block cyclic (odd-even) reduction: at every level the even-numbered super-blocks are
+eliminated at once, leaving a block-tridiagonal Schur complement on the odd ones, half the size.
+There are ``ceil(log2(T / p))`` levels and each is a handful of batched torch operations, so the
+Python overhead is logarithmic in ``T`` and the arithmetic linear.
+
+Odd-even reduction is block Gaussian elimination of a symmetrically permuted ``H``, so every
+pivot block is a diagonal block of a Schur complement of ``H``: ``H`` is positive definite if and
+only if the Cholesky factorisation of every pivot block succeeds. :attr:`BandedCholesky.ok` is
+therefore an exact positive-definiteness test (up to rounding at the boundary).
+
+Not positive definite elements
+-------------------------------
+Where a batch element is not positive definite its failing pivot blocks are replaced by the
+identity so that the computation stays finite (and gradients stay finite, zero, for that
+element), and :meth:`BandedCholesky.solve`, :meth:`~BandedCholesky.solve_sqrt_t` and
+:meth:`~BandedCholesky.logdet` return **NaN** for it. Callers must look at ``ok`` (or use
+``check=True``); NaN is never mixed into the positive definite elements.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from .errors import InputError, NotPositiveDefiniteError
+
+__all__ = [
+    "BandedCholesky",
+    "band_matvec",
+    "band_to_dense",
+    "banded_cholesky",
+    "dense_to_band",
+    "is_positive_definite",
+    "solve_banded",
+]
+
+# Below this many super-blocks the chain is padded once up to 2**k - 1 blocks, so that no level of
+# the reduction needs its own padding (fewer torch calls: that is what costs for small problems).
+_PAD_ONCE_MAX = 1024
+
+
+# ----------------------------------------------------------------------------------------------
+# Shape helpers
+# ----------------------------------------------------------------------------------------------
+
+
+def _check_band(Hb: Tensor) -> tuple[int, int, int]:
+    """Validate a lower-band tensor and return ``(T, p, n)``."""
+    if not isinstance(Hb, Tensor):
+        raise InputError(f"Hb must be a torch.Tensor, got {type(Hb).__name__}")
+    if Hb.dim() < 4:
+        raise InputError(
+            f"Hb must have shape (..., T, p+1, n, n), got {tuple(Hb.shape)} ({Hb.dim()} dims, need >= 4)"
+        )
+    T, p1, n, n2 = Hb.shape[-4:]
+    if n != n2:
+        raise InputError(f"Hb blocks must be square, got blocks of shape ({n}, {n2})")
+    if T < 1 or p1 < 1 or n < 1:
+        raise InputError(f"Hb must have T >= 1, p+1 >= 1 and n >= 1, got shape {tuple(Hb.shape)}")
+    if not Hb.is_floating_point():
+        raise InputError(f"Hb must be a floating point tensor, got dtype {Hb.dtype}")
+    return T, p1 - 1, n
+
+
+def _sym_diag(Hb: Tensor) -> Tensor:
+    """Return ``Hb`` with its diagonal blocks ``Hb[..., t, 0]`` replaced by their symmetric part."""
+    d = Hb[..., 0:1, :, :]
+    d = 0.5 * (d + d.mT)
+    if Hb.shape[-3] == 1:
+        return d
+    return torch.cat([d, Hb[..., 1:, :, :]], dim=-3)
+
+
+def _valid_mask(T: int, p: int, Hb: Tensor) -> Tensor:
+    """(T, p+1, 1, 1) mask, False where ``t - j < 0`` (entries the storage ignores)."""
+    t = torch.arange(T, device=Hb.device)[:, None]
+    j = torch.arange(p + 1, device=Hb.device)[None, :]
+    return (t >= j)[..., None, None]
+
+
+# ----------------------------------------------------------------------------------------------
+# Conversions and products
+# ----------------------------------------------------------------------------------------------
+
+
+def band_to_dense(Hb: Tensor) -> Tensor:
+    """Expand lower-band storage into the dense symmetric matrix.
+
+    Parameters
+    ----------
+    Hb : Tensor, shape (..., T, p+1, n, n)
+        Lower-band storage, ``Hb[..., t, j] = H[block t, block t-j]``. Entries with ``t < j`` are
+        ignored; diagonal blocks are symmetrised.
+
+    Returns
+    -------
+    Tensor, shape (..., T n, T n)
+        The dense matrix ``H`` (differentiable with respect to ``Hb``).
+    """
+    T, p, n = _check_band(Hb)
+    Hb = _sym_diag(Hb)
+    batch = Hb.shape[:-4]
+    out = Hb.new_zeros(*batch, T, T, n, n)
+    for j in range(min(p, T - 1) + 1):
+        t = torch.arange(j, T, device=Hb.device)
+        blk = Hb[..., j:, j, :, :]
+        out[..., t, t - j, :, :] = blk
+        if j > 0:
+            out[..., t - j, t, :, :] = blk.mT
+    return out.transpose(-3, -2).reshape(*batch, T * n, T * n)
+
+
+def dense_to_band(H: Tensor, n: int, p: int) -> Tensor:
+    """Extract lower-band storage from a dense matrix (entries outside the band are dropped).
+
+    Parameters
+    ----------
+    H : Tensor, shape (..., T n, T n)
+        Dense symmetric matrix.
+    n : int
+        Block size.
+    p : int
+        Block bandwidth (>= 0).
+
+    Returns
+    -------
+    Tensor, shape (..., T, p+1, n, n)
+        ``Hb[..., t, j] = H[block t, block t-j]``, zero where ``t < j``.
+    """
+    if not isinstance(H, Tensor) or H.dim() < 2 or H.shape[-1] != H.shape[-2]:
+        raise InputError(f"H must be a square (..., N, N) tensor, got {getattr(H, 'shape', type(H))}")
+    if n < 1 or p < 0:
+        raise InputError(f"need n >= 1 and p >= 0, got n={n}, p={p}")
+    if H.shape[-1] % n:
+        raise InputError(f"H has size {H.shape[-1]}, which is not a multiple of the block size n={n}")
+    T = H.shape[-1] // n
+    batch = H.shape[:-2]
+    Hr = H.reshape(*batch, T, n, T, n).transpose(-3, -2)  # (..., T, T, n, n)
+    cols = []
+    for j in range(p + 1):
+        if j < T:
+            d = torch.diagonal(Hr, offset=-j, dim1=-4, dim2=-3)  # (..., n, n, T-j)
+            d = d.movedim(-1, -3)
+            d = torch.cat([d.new_zeros(*batch, j, n, n), d], dim=-3)
+        else:
+            d = H.new_zeros(*batch, T, n, n)
+        cols.append(d)
+    return torch.stack(cols, dim=-3)
+
+
+def band_matvec(Hb: Tensor, x: Tensor) -> Tensor:
+    """Multiply a block-banded matrix by vectors, ``H @ x``, without forming ``H``.
+
+    Parameters
+    ----------
+    Hb : Tensor, shape (..., T, p+1, n, n)
+        Lower-band storage.
+    x : Tensor, shape (..., T, n) or (..., T, n, R)
+        Vectors (or ``R`` columns); batch dims broadcast against those of ``Hb``.
+
+    Returns
+    -------
+    Tensor, same shape as ``x`` (broadcast batch)
+        ``H @ x``.
+    """
+    T, p, n = _check_band(Hb)
+    vec = _is_vector_rhs(x, T, n, None)
+    X = x.unsqueeze(-1) if vec else x
+    Hb = _sym_diag(Hb) * _valid_mask(T, p, Hb).to(Hb.dtype)
+    Hb = Hb.unsqueeze(-5)  # (..., 1, T, p+1, n, n): lets the column axis broadcast below
+    Xc = X.movedim(-1, -3)  # (..., R, T, n)
+    y = (Hb[..., 0, :, :] @ Xc.unsqueeze(-1)).squeeze(-1)
+    for j in range(1, min(p, T - 1) + 1):
+        blk = Hb[..., j:, j, :, :]  # couples t (>= j) with t - j
+        lower = (blk @ Xc[..., :-j, :, None]).squeeze(-1)  # H[t, t-j] x[t-j]
+        upper = (blk.mT @ Xc[..., j:, :, None]).squeeze(-1)  # H[t-j, t] x[t]
+        zeros = lower.new_zeros(*lower.shape[:-2], j, n)
+        y = y + torch.cat([zeros, lower], dim=-2) + torch.cat([upper, zeros], dim=-2)
+    y = y.movedim(-3, -1)
+    return y.squeeze(-1) if vec else y
+
+
+def _is_vector_rhs(b: Tensor, T: int, n: int, columns: bool | None) -> bool:
+    """Decide whether ``b`` is ``(..., T, n)`` (True) or ``(..., T, n, R)`` (False)."""
+    if not isinstance(b, Tensor):
+        raise InputError(f"the right-hand side must be a torch.Tensor, got {type(b).__name__}")
+    is_vec = b.dim() >= 2 and tuple(b.shape[-2:]) == (T, n)
+    is_mat = b.dim() >= 3 and tuple(b.shape[-3:-1]) == (T, n)
+    if columns is None:
+        if is_vec:
+            return True
+        if is_mat:
+            return False
+    elif columns and is_mat:
+        return False
+    elif not columns and is_vec:
+        return True
+    raise InputError(
+        f"the right-hand side must have shape (..., T, n) or (..., T, n, R) with T={T}, n={n}; "
+        f"got {tuple(b.shape)}"
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Factorisation
+# ----------------------------------------------------------------------------------------------
+
+
+def _super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor, Tensor]:
+    """Block-tridiagonal form of a flattened band ``Hb`` (B, T, p+1, n, n).
+
+    Returns ``D`` (B, N, m, m), the diagonal super-blocks, and ``L`` (B, N+1, m, m) with
+    ``L[:, i] = H[super i, super i-1]`` for ``1 <= i < N`` and zero at ``i = 0`` and ``i = N``
+    (the zero ends let every level of the reduction slice its neighbours without special cases).
+    """
+    B = Hb.shape[0]
+    if p == 0:
+        D = Hb[:, :, 0]
+        return D, D.new_zeros(B, N + 1, n, n)
+    pad = N * p - T
+    if pad:
+        # Identity blocks with zero coupling: H becomes diag(H, I), same solution, same logdet.
+        extra = Hb.new_zeros(B, pad, p + 1, n, n)
+        extra[:, :, 0] = torch.eye(n, dtype=Hb.dtype, device=Hb.device)
+        Hb = torch.cat([Hb, extra], dim=1)
+    if p == 1:
+        D = Hb[:, :, 0]
+        Lraw = Hb[:, 1:, 1]
+    else:
+        m = p * n
+        Hr = Hb.reshape(B, N, p, p + 1, n, n)
+        a = torch.arange(p, device=Hb.device)[:, None]
+        c = torch.arange(p, device=Hb.device)[None, :]
+        # D[a, c] = H[ip+a, ip+c]: stored at row max(a, c), offset |a-c|; transposed above diagonal.
+        X = Hr[:, :, torch.maximum(a, c), (a - c).abs()]  # (B, N, p, p, n, n)
+        X = torch.where((a < c)[..., None, None], X.mT, X)
+        D = X.permute(0, 1, 2, 4, 3, 5).reshape(B, N, m, m)
+        # L[a, c] = H[ip+a, (i-1)p+c]: offset p+a-c, inside the band only for c >= a.
+        Y = Hr[:, 1:, a.expand(p, p), (p + a - c).clamp(max=p)]  # (B, N-1, p, p, n, n)
+        Y = Y * (c >= a)[..., None, None].to(Y.dtype)
+        Lraw = Y.permute(0, 1, 2, 4, 3, 5).reshape(B, N - 1, m, m)
+    z = D.new_zeros(B, 1, *D.shape[-2:])
+    return D, torch.cat([z, Lraw, z], dim=1)
+
+
+@dataclass
+class _Level:
+    """One level of the odd-even reduction (eliminated blocks ``e = 0, 2, 4, ...``)."""
+
+    Q: Tensor  # (B, Ne, 3m, m): [D_e^{-1}; M_e^T], applied to the eliminated right-hand sides
+    M: Tensor  # (B, Ne, m, 2m): D_e^{-1} [H[e, e-1], H[e, e+1]]
+    C: Tensor  # (B, Ne, m, m): lower Cholesky factor of the pivot block D_e
+    padded: bool  # an identity block was appended at this level to make the count odd
+
+
+@dataclass
+class BandedCholesky:
+    """Factorisation of a batch of symmetric block-banded matrices (from :func:`banded_cholesky`).
+
+    Attributes
+    ----------
+    ok : Tensor, shape (...,), bool
+        True where ``H`` is positive definite (every pivot's Cholesky factorisation succeeded).
+        Where False, :meth:`solve`, :meth:`solve_sqrt_t` and :meth:`logdet` return NaN.
+    batch_shape : torch.Size
+        Leading batch dims of the factored ``Hb``.
+    T, n, p : int
+        Number of time blocks, block size and block bandwidth.
+
+    Notes
+    -----
+    The factor is ``P H P^T = G G^T`` with ``P`` the odd-even permutation of the super-blocks and
+    ``G`` block lower triangular; every right-hand side reuses it.
+    """
+
+    ok: Tensor
+    batch_shape: torch.Size
+    T: int
+    n: int
+    p: int
+    _m: int = field(repr=False)
+    _N: int = field(repr=False)  # super-blocks at level 0 (after padding)
+    _levels: list[_Level] = field(repr=False)
+    _top_inv: Tensor = field(repr=False)  # (B, 1, m, m) inverse of the last pivot
+    _top_C: Tensor = field(repr=False)  # (B, 1, m, m) its Cholesky factor
+    _logdet: Tensor = field(repr=False)  # (B,)
+
+    # -- helpers ---------------------------------------------------------------------------------
+
+    def _prepare(self, b: Tensor, columns: bool | None) -> tuple[Tensor, bool, torch.Size, int, bool]:
+        """Bring ``b`` to (B, N, m, R') form; returns it with what is needed to undo that."""
+        if b.dtype != self._logdet.dtype or b.device != self._logdet.device:
+            b = b.to(dtype=self._logdet.dtype, device=self._logdet.device)
+        vec = _is_vector_rhs(b, self.T, self.n, columns)
+        X = b.unsqueeze(-1) if vec else b
+        R = X.shape[-1]
+        bshape = X.shape[:-3]
+        try:
+            shape = torch.broadcast_shapes(self.batch_shape, bshape)
+        except RuntimeError as exc:
+            raise InputError(
+                f"right-hand side batch shape {tuple(bshape)} does not broadcast against the factor's "
+                f"batch shape {tuple(self.batch_shape)}"
+            ) from exc
+        folded = False
+        if self.batch_shape.numel() == 1 and shape.numel() > 1:
+            # One factor, many right-hand sides: move b's batch into the column axis (one big solve).
+            X = X.reshape(-1, self.T, self.n, R).permute(1, 2, 0, 3).reshape(1, self.T, self.n, -1)
+            folded = True
+        else:
+            X = X.expand(*shape, self.T, self.n, R).reshape(-1, self.T, self.n, R)
+        pad = self._N * max(self.p, 1) - self.T
+        if pad:
+            X = torch.cat([X, X.new_zeros(X.shape[0], pad, self.n, X.shape[-1])], dim=1)
+        X = X.reshape(X.shape[0], self._N, self._m, X.shape[-1])
+        return X, vec, shape, R, folded
+
+    def _finish(self, X: Tensor, vec: bool, shape: torch.Size, R: int, folded: bool) -> Tensor:
+        """Undo :meth:`_prepare` and put NaN in the elements that are not positive definite."""
+        Bx = X.shape[0]
+        X = X.reshape(Bx, -1, self.n, X.shape[-1])[:, : self.T]
+        if folded:
+            X = X.reshape(self.T, self.n, -1, R).permute(2, 0, 1, 3)
+        X = X.reshape(*shape, self.T, self.n, R)
+        okb = self.ok.reshape(*self.batch_shape, 1, 1, 1)
+        X = torch.where(okb, X, torch.full((), float("nan"), dtype=X.dtype, device=X.device))
+        return X.squeeze(-1) if vec else X
+
+    def _expand_factor(self, shape: torch.Size) -> BandedCholesky:
+        """This factor with its batch broadcast to ``shape`` (materialised)."""
+        if shape == self.batch_shape:
+            return self
+        Bf = self.batch_shape
+
+        def ex(t: Tensor) -> Tensor:
+            rest = tuple(t.shape[1:])
+            return t.reshape(tuple(Bf) + rest).expand(tuple(shape) + rest).reshape((-1,) + rest)
+
+        levels = [_Level(ex(lv.Q), ex(lv.M), ex(lv.C), lv.padded) for lv in self._levels]
+        return BandedCholesky(
+            ok=self.ok.expand(shape),
+            batch_shape=shape,
+            T=self.T,
+            n=self.n,
+            p=self.p,
+            _m=self._m,
+            _N=self._N,
+            _levels=levels,
+            _top_inv=ex(self._top_inv),
+            _top_C=ex(self._top_C),
+            _logdet=ex(self._logdet),
+        )
+
+    @staticmethod
+    def _interleave(xe: Tensor, xo: Tensor) -> Tensor:
+        """Merge eliminated (even) and kept (odd) block solutions back into chain order."""
+        B, No = xo.shape[:2]
+        pairs = torch.stack([xe[:, :No], xo], dim=2).reshape(B, 2 * No, *xo.shape[2:])
+        return torch.cat([pairs, xe[:, No:]], dim=1)
+
+    @staticmethod
+    def _neighbours(xo: Tensor) -> Tensor:
+        """For each eliminated block e, stack [x_{e-1}; x_{e+1}] (zero beyond the chain ends)."""
+        z = xo.new_zeros(xo.shape[0], 1, *xo.shape[2:])
+        xpad = torch.cat([z, xo, z], dim=1)
+        return torch.cat([xpad[:, :-1], xpad[:, 1:]], dim=-2)
+
+    # -- public ----------------------------------------------------------------------------------
+
+    def solve(self, b: Tensor, *, columns: bool | None = None) -> Tensor:
+        """Solve ``H x = b``.
+
+        Parameters
+        ----------
+        b : Tensor, shape (..., T, n) or (..., T, n, R)
+            Right-hand side(s); ``R`` columns share the factor. The leading dims broadcast against
+            the factor's batch shape.
+        columns : bool, optional
+            Force the ``(..., T, n, R)`` reading (True) or the ``(..., T, n)`` one (False) when
+            the shape is ambiguous (``n == T``). By default a shape ending in ``(T, n)`` is a
+            vector.
+
+        Returns
+        -------
+        Tensor, shape (broadcast batch..., T, n[, R])
+            ``H^{-1} b``; NaN in the batch elements where :attr:`ok` is False.
+        """
+        X, vec, shape, R, folded = self._prepare(b, columns)
+        f = self._expand_factor(shape) if not folded else self
+        m = self._m
+        saved = []
+        for lv in f._levels:
+            if lv.padded:
+                X = torch.cat([X, X.new_zeros(X.shape[0], 1, *X.shape[2:])], dim=1)
+            q = lv.Q @ X[:, 0::2]  # [D_e^{-1} b_e ; B_e^T D_e^{-1} b_e]
+            saved.append(q[:, :, :m])
+            # Eliminate: each kept block loses the contributions of its two eliminated neighbours.
+            X = X[:, 1::2] - q[:, :-1, 2 * m :] - q[:, 1:, m : 2 * m]
+        x = f._top_inv @ X
+        for lv, s in zip(reversed(f._levels), reversed(saved), strict=True):
+            xe = s - lv.M @ self._neighbours(x)
+            x = self._interleave(xe, x)
+            if lv.padded:
+                x = x[:, :-1]
+        return self._finish(x, vec, shape, R, folded)
+
+    def solve_sqrt_t(self, z: Tensor, *, columns: bool | None = None) -> Tensor:
+        """Apply the inverse transposed Cholesky factor: ``y = U^{-1} z`` with ``H = U^T U``.
+
+        With ``z ~ N(0, I)``, ``y`` has covariance ``H^{-1}`` (used for sampling). Here
+        ``U = G^T P`` for the odd-even factor ``P H P^T = G G^T``.
+
+        Parameters
+        ----------
+        z : Tensor, shape (..., T, n) or (..., T, n, R)
+            Standard normal draws (or any vectors); batch dims broadcast against the factor's.
+        columns : bool, optional
+            See :meth:`solve`.
+
+        Returns
+        -------
+        Tensor, same shape as ``z`` (broadcast batch)
+            ``U^{-1} z``; NaN where :attr:`ok` is False.
+        """
+        X, vec, shape, R, folded = self._prepare(z, columns)
+        f = self._expand_factor(shape) if not folded else self
+        parts = []
+        for lv in f._levels:
+            if lv.padded:
+                X = torch.cat([X, X.new_zeros(X.shape[0], 1, *X.shape[2:])], dim=1)
+            parts.append(X[:, 0::2])
+            X = X[:, 1::2]
+        x = torch.linalg.solve_triangular(f._top_C.mT, X, upper=True)
+        for lv, ze in zip(reversed(f._levels), reversed(parts), strict=True):
+            # v_e = C_e^{-T} (z_e - C_e^{-1} B_e v_nb) = C_e^{-T} z_e - D_e^{-1} B_e v_nb
+            xe = torch.linalg.solve_triangular(lv.C.mT, ze, upper=True) - lv.M @ self._neighbours(x)
+            x = self._interleave(xe, x)
+            if lv.padded:
+                x = x[:, :-1]
+        return self._finish(x, vec, shape, R, folded)
+
+    def logdet(self) -> Tensor:
+        """Log-determinant of ``H``.
+
+        Returns
+        -------
+        Tensor, shape (...,)
+            ``log det H``; NaN where :attr:`ok` is False.
+        """
+        ld = self._logdet.reshape(self.batch_shape)
+        return torch.where(self.ok, ld, torch.full((), float("nan"), dtype=ld.dtype, device=ld.device))
+
+
+def _chol_pivots(De: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Cholesky factor and inverse of a batch of pivot blocks, replacing failures by identity.
+
+    Returns ``(C, Dinv, fail, De_used)``; ``fail`` (B, Ne) is True where the block was not
+    positive definite.
+    """
+    C, info = torch.linalg.cholesky_ex(De)
+    fail = info != 0
+    if bool(fail.any()):
+        # Redo with identity in place of the failing blocks, so that all values (and gradients)
+        # stay finite; the affected batch elements are reported through `ok` and masked later.
+        eye = torch.eye(De.shape[-1], dtype=De.dtype, device=De.device)
+        De = torch.where(fail[..., None, None], eye, De)
+        C, _ = torch.linalg.cholesky_ex(De)
+    # A 3x3 LU inverse is cheaper than cholesky_inverse or triangular solves on CPU (measured).
+    Dinv, _ = torch.linalg.inv_ex(De)
+    return C, Dinv, fail, De
+
+
+def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
+    """Factor a batch of symmetric block-banded matrices.
+
+    Parameters
+    ----------
+    Hb : Tensor, shape (..., T, p+1, n, n)
+        Lower-band storage, ``Hb[..., t, j] = H[block t, block t-j]`` (``t < j`` ignored;
+        diagonal blocks symmetrised). Any floating dtype and device; kept in the outputs.
+    check : bool, default False
+        If True, raise :class:`~tlfsd_torch.errors.NotPositiveDefiniteError` naming the first
+        batch element that is not positive definite. If False, report it in ``ok``.
+
+    Returns
+    -------
+    BandedCholesky
+        The factor; ``ok`` (shape ``(...,)``) says where ``H`` is positive definite.
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+        With ``check=True``, if some batch element is not positive definite.
+    InputError
+        If ``Hb`` does not have the documented shape.
+    """
+    T, p, n = _check_band(Hb)
+    batch_shape = Hb.shape[:-4]
+    Hb = _sym_diag(Hb).reshape(-1, T, p + 1, n, n)
+    Bsz = Hb.shape[0]
+    m = max(p, 1) * n
+    N = -(-T // p) if p else T
+    D, L = _super_blocks(Hb, T, p, n, N)
+    if N < _PAD_ONCE_MAX:
+        target = 1
+        while target < N:
+            target = 2 * target + 1
+        if target > N:
+            eye = torch.eye(m, dtype=D.dtype, device=D.device).expand(Bsz, target - N, m, m)
+            D = torch.cat([D, eye], dim=1)
+            L = torch.cat([L, L.new_zeros(Bsz, target - N, m, m)], dim=1)
+        N = target
+    N0 = N
+    levels: list[_Level] = []
+    fails = []
+    logdet = D.new_zeros(Bsz)
+    while N > 1:
+        padded = N % 2 == 0
+        if padded:
+            eye = torch.eye(m, dtype=D.dtype, device=D.device).expand(Bsz, 1, m, m)
+            D = torch.cat([D, eye], dim=1)
+            L = torch.cat([L, L.new_zeros(Bsz, 1, m, m)], dim=1)
+            N += 1
+        # Eliminated blocks e = 0, 2, ..., N-1; couplings H[e, e-1] = L[e], H[e, e+1] = L[e+1]^T.
+        Bc = torch.cat([L[:, 0::2], L[:, 1::2].mT], dim=-1)  # (B, Ne, m, 2m)
+        C, Dinv, fail, _ = _chol_pivots(D[:, 0::2])
+        fails.append(fail)
+        M = Dinv @ Bc
+        G = Bc.mT @ M  # [H[e-1,e]; H[e+1,e]] D_e^{-1} [H[e,e-1], H[e,e+1]]
+        # Schur complement on the kept blocks o = 1, 3, ...: left neighbour e = o-1 contributes its
+        # "right" part, right neighbour e = o+1 its "left" part; the new coupling goes o -> o-2.
+        D = D[:, 1::2] - G[:, :-1, m:, m:] - G[:, 1:, :m, :m]
+        L = -G[:, :, m:, :m]
+        logdet = logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2))
+        levels.append(_Level(torch.cat([Dinv, M.mT], dim=-2), M, C, padded))
+        N = D.shape[1]
+    C, Dinv, fail, _ = _chol_pivots(D)
+    fails.append(fail)
+    logdet = 2.0 * (logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2)))
+    ok = ~torch.cat(fails, dim=1).any(dim=1)
+    fac = BandedCholesky(
+        ok=ok.reshape(batch_shape),
+        batch_shape=batch_shape,
+        T=T,
+        n=n,
+        p=p,
+        _m=m,
+        _N=N0,
+        _levels=levels,
+        _top_inv=Dinv,
+        _top_C=C,
+        _logdet=logdet,
+    )
+    if check and not bool(ok.all()):
+        first = int(torch.nonzero(~ok)[0, 0])
+        raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
+    return fac
+
+
+def _describe_failure(flat_index: int, batch_shape: torch.Size) -> str:
+    if len(batch_shape) == 0:
+        where = "the matrix"
+    else:
+        idx = []
+        rest = flat_index
+        for s in reversed(batch_shape):
+            idx.append(rest % s)
+            rest //= s
+        where = f"batch element {tuple(reversed(idx))} (of batch shape {tuple(batch_shape)})"
+    return (
+        f"{where} is not positive definite: a pivot of its block Cholesky factorisation is not "
+        "positive. The quadratic it defines has no minimum; make it positive definite (e.g. "
+        "lower the weight of concave terms or add regularisation)."
+    )
+
+
+def solve_banded(Hb: Tensor, b: Tensor) -> Tensor:
+    """Factor and solve ``H x = b`` in one call.
+
+    Parameters
+    ----------
+    Hb : Tensor, shape (..., T, p+1, n, n)
+        Lower-band storage of ``H``.
+    b : Tensor, shape (..., T, n) or (..., T, n, R)
+        Right-hand side(s), batch dims broadcasting against those of ``Hb``.
+
+    Returns
+    -------
+    Tensor
+        ``H^{-1} b``, shaped like ``b`` (broadcast batch).
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+        If some batch element of ``H`` is not positive definite.
+    """
+    return banded_cholesky(Hb, check=True).solve(b)
+
+
+def is_positive_definite(Hb: Tensor) -> Tensor:
+    """Exact positive-definiteness test through the factorisation.
+
+    Parameters
+    ----------
+    Hb : Tensor, shape (..., T, p+1, n, n)
+        Lower-band storage of ``H``.
+
+    Returns
+    -------
+    Tensor, shape (...,), bool
+        True where ``H`` is positive definite.
+    """
+    with torch.no_grad():
+        return banded_cholesky(Hb).ok
