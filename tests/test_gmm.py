@@ -103,9 +103,9 @@ def test_sklearn_solution_is_our_fixed_point(X, k):
 
 
 def test_likelihood_no_worse_than_sklearn_with_inits(X):
-    p = fit_gmm(X, range(1, 9), n_init=3)
+    p = fit_gmm(X, range(1, 9), n_init=8)  # time bins + 7 k-means++ seeds, pruned after 10 iterations
     ours = p.mean_log_likelihood().numpy()
-    sk = np.array([sk_fit(X, k).score(X) for k in range(1, 9)])
+    sk = np.array([sk_fit(X, k, init_params="k-means++").score(X) for k in range(1, 9)])
     assert np.all(ours >= sk - 1e-6), (ours, sk)
     p1 = fit_gmm(X, range(1, 9))
     assert np.all(ours >= p1.mean_log_likelihood().numpy() - 1e-12)  # more inits never hurt

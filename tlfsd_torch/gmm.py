@@ -21,6 +21,7 @@ Conventions
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 from collections.abc import Sequence
@@ -36,6 +37,8 @@ from .errors import InputError, NonFiniteInputError, NotFittedError, TooFewPoint
 __all__ = ["GMMParams", "fit_gmm", "select_n_components", "GMM", "n_free_parameters"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+_KPP_LLOYD = 10  # Lloyd iterations after k-means++ seeding with init="kmeans++"
+_KPP_LLOYD_EXTRA = 0  # ... for the extra initialisations of n_init > 1 (diversity beats polish)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -384,8 +387,14 @@ class _EM:
     """EM in standardised coordinates, components laid out (B, G, K) and flattened to C = G * K.
 
     ``B`` data sets, ``G`` independent mixtures per data set (candidate K and inits), ``K`` padded
-    components. The data are shared by the ``G`` mixtures, so every N-sized product is one GEMM
-    per data set: the loop is dispatch-bound, and few large ops beat many small ones.
+    components. The loop is dispatch-bound (tiny tensors), so it is written as few large ops:
+
+    * features ``F = [1, x, x_i x_j (i <= j)]`` (B, N, P): the E-step is ONE GEMM ``F @ coef``
+      giving ``log pi_k + log N(x_n; mu_k, S_k)`` for all components (the Gaussian exponent is a
+      quadratic form, linear in F), and the M-step is ONE GEMM ``resp^T @ (w F)`` giving the
+      counts, first and second moments of all components;
+    * the parameters of all components are packed in one tensor ``theta`` (B, C, 1 + D + D^2) =
+      ``[weight, mean, vec(cov)]``, so freezing converged mixtures is one ``where``.
     """
 
     def __init__(self, Xs: Tensor, w: Tensor, active: Tensor, reg: float):
@@ -393,80 +402,126 @@ class _EM:
         self.B, self.N, self.D = B, N, D
         self.G, self.K = active.shape[1:]
         self.C = self.G * self.K
-        self.Xs, self.w = Xs, w
+        self.w = w
         self.W = w.sum(-1)
         self.active = active.reshape(B, self.C)
-        # [x, vec(x x^T)]: first and second moments of all components from one GEMM
-        self.XA = torch.cat([Xs, (Xs[..., :, None] * Xs[..., None, :]).reshape(B, N, D * D)], dim=-1)
-        self.eye = torch.eye(D, dtype=Xs.dtype, device=Xs.device)
+        dev, dt = Xs.device, Xs.dtype
+        iu, ju = torch.triu_indices(D, D, device=dev)
+        self.F = torch.cat([torch.ones(B, N, 1, dtype=dt, device=dev), Xs, Xs[..., iu] * Xs[..., ju]], dim=-1)
+        self.Fw = self.F * w[..., None]
+        # position of entry (i, j) of a symmetric matrix in the packed upper triangle
+        tri = torch.empty(D, D, dtype=torch.long, device=dev)
+        tri[iu, ju] = torch.arange(iu.numel(), device=dev)
+        tri[ju, iu] = tri[iu, ju]
+        self.tri_to_full = tri.reshape(-1)
+        self.full_to_tri = iu * D + ju
+        # x^T P x = sum_{i <= j} c_ij P_ij x_i x_j with c = 1 on the diagonal, 2 off it; times -1/2
+        self.quad_coef = torch.where(iu == ju, -0.5, -1.0).to(dt)
+        self.eye = torch.eye(D, dtype=dt, device=dev)
         self.reg_eye = reg * self.eye
+        self.reg_flat = self.reg_eye.reshape(D * D)
         self.const = -0.5 * D * _LOG_2PI
-        self.pos = (w > 0)[..., None]
+        # log-weight of inactive components: finite (no inf in the GEMM) and far below any density
+        self.neg = torch.finfo(dt).min / 8
+        self.floor = math.log(torch.finfo(dt).tiny) / 3  # -236 in float64, -29 in float32
         # below this effective count a component keeps its previous mean and covariance
         self.nk_min = (1e-10 * self.W)[:, None]
 
-    def m_step(self, R: Tensor, means_prev: Tensor, cov_prev: Tensor):
-        """R (B, N, C) weighted responsibilities -> weights (B, C), means, cov, L^-1."""
+    def pack(self, weights: Tensor, means: Tensor, cov: Tensor) -> Tensor:
         B, C, D = self.B, self.C, self.D
-        Nk = R.sum(1)  # (B, C)
-        dead = (Nk <= self.nk_min) | ~self.active
-        Nk_safe = torch.where(dead, 1.0, Nk)
-        S = (R.mT @ self.XA) / Nk_safe[..., None]  # (B, C, D + D^2)
-        means = S[..., :D]
-        cov = S[..., D:].reshape(B, C, D, D) - means[..., :, None] * means[..., None, :]
-        cov = 0.5 * (cov + cov.mT) + self.reg_eye
-        means = torch.where(dead[..., None], means_prev, means)
-        cov = torch.where(dead[..., None, None], cov_prev, cov)
-        weights = torch.where(self.active, torch.maximum(Nk, self.nk_min), 0.0).reshape(B, self.G, self.K)
-        weights = (weights / weights.sum(-1, keepdim=True)).reshape(B, C)
-        return weights, means, cov, _tri_inverse(_safe_cholesky(cov)[0])
+        return torch.cat([weights[..., None], means, cov.reshape(B, C, D * D)], dim=-1)
 
-    def e_step(self, weights: Tensor, means: Tensor, Linv: Tensor) -> tuple[Tensor, Tensor]:
+    def unpack(self, theta: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        B, C, D = self.B, self.C, self.D
+        return theta[..., 0], theta[..., 1:1 + D], theta[..., 1 + D:].reshape(B, C, D, D)
+
+    def m_step(self, resp: Tensor, theta_prev: Tensor) -> Tensor:
+        """resp (B, N, C) responsibilities (unweighted, 0 for inactive) -> theta (B, C, 1 + D + D^2)."""
+        B, C, D = self.B, self.C, self.D
+        S = resp.mT @ self.Fw  # (B, C, P): [N_k, sum r x, sum r x_i x_j]
+        Nk = S[..., 0]
+        dead = (Nk <= self.nk_min) | ~self.active
+        mom = S[..., 1:] / torch.where(dead, 1.0, Nk)[..., None]
+        means = mom[..., :D]
+        second = mom[..., D:][..., self.tri_to_full]  # (B, C, D * D), exactly symmetric
+        cov = second - (means[..., :, None] * means[..., None, :]).reshape(B, C, D * D) + self.reg_flat
+        mc = torch.where(dead[..., None], theta_prev[..., 1:], torch.cat([means, cov], dim=-1))
+        weights = torch.where(self.active, torch.maximum(Nk, self.nk_min), 0.0).reshape(B, self.G, self.K)
+        weights = (weights / weights.sum(-1, keepdim=True)).reshape(B, C, 1)
+        return torch.cat([weights, mc], dim=-1)
+
+    def coefficients(self, theta: Tensor) -> Tensor:
+        """theta -> coef (B, C, P) with ``F @ coef^T = log pi_k + log N(x; mu_k, S_k)``."""
+        B, C, D = self.B, self.C, self.D
+        weights, means, cov = self.unpack(theta)
+        L, _ = _safe_cholesky(cov)
+        Linv = _tri_inverse(L)
+        P = Linv.mT @ Linv  # precision
+        Pm = (P @ means[..., None]).squeeze(-1)  # (B, C, D)
+        logw = torch.where(self.active, torch.log(weights), self.neg)
+        logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # 1/2 log|S|
+        c0 = logw - logdet + self.const - 0.5 * (means * Pm).sum(-1)
+        c2 = P.reshape(B, C, D * D)[..., self.full_to_tri] * self.quad_coef
+        return torch.cat([c0[..., None], Pm, c2], dim=-1)
+
+    def e_step(self, theta: Tensor) -> tuple[Tensor, Tensor]:
         """-> responsibilities (B, N, C) and weighted log-likelihood (B, G)."""
-        B, N, C, D = self.B, self.N, self.C, self.D
-        U = Linv.mT  # precision Cholesky: S^-1 = U U^T, y = (x - mu) U
-        Ucat = U.permute(0, 2, 1, 3).reshape(B, D, C * D)
-        muU = (means[..., :, None] * U).sum(-2).reshape(B, 1, C * D)
-        y = torch.baddbmm(muU, self.Xs, Ucat, beta=-1.0)  # (B, N, C * D)
-        maha = y.square().reshape(B, N, C, D).sum(-1)  # (B, N, C)
-        logdet = torch.log(torch.diagonal(Linv, dim1=-2, dim2=-1)).sum(-1)  # -1/2 log|S|
-        bias = torch.log(weights) + logdet + self.const  # -inf for inactive (weight 0)
-        a = (bias[:, None, :] - 0.5 * maha).reshape(B, N, self.G, self.K)
+        B, N, C = self.B, self.N, self.C
+        a = (self.F @ self.coefficients(theta).mT).reshape(B, N, self.G, self.K)
         m = a.amax(-1, keepdim=True)  # log-sum-exp with the maximum subtracted
-        e = torch.exp(a - m)
+        # floored far above underflow: exp and the GEMMs on (sub)normal-range values are ~100x
+        # slower, and a responsibility of 1e-103 instead of 0 changes nothing (s >= 1)
+        e = (a - m).clamp_min_(self.floor).exp_()
         s = e.sum(-1, keepdim=True)
-        resp = (e / s).reshape(B, N, C)
-        lse = (m + torch.log(s)).squeeze(-1)  # (B, N, G)
-        ll = torch.where(self.pos, self.w[..., None] * lse, 0.0).sum(1)
+        resp = e.div_(s).reshape(B, N, C)
+        lse = (m + torch.log(s)).reshape(B, N, self.G)
+        ll = (self.w[:, None, :] @ lse).squeeze(1)  # (B, G); weight 0 rows count 0 (lse is finite)
         return resp, ll
 
-    def run(self, weights, means, cov, max_iter: int, tol: float):
+    def subset(self, idx: Tensor) -> _EM:
+        """The same EM restricted to the mixtures ``idx`` (B, G') of every data set."""
+        new = copy.copy(self)
+        new.G = idx.shape[1]
+        new.C = new.G * self.K
+        new.active = _take_groups(self.active.reshape(self.B, self.G, self.K), idx).reshape(self.B, new.C)
+        return new
+
+    def run(self, theta: Tensor, max_iter: int, tol: float, state=None, check_every: int = 1):
+        """Up to ``max_iter`` EM iterations; ``state`` (done, converged, n_iter, prev) continues a run.
+
+        Returns ``(theta, ll, state)`` with ``ll`` (B, G) the log-likelihood at the final theta.
+        """
         B, G, K = self.B, self.G, self.K
-        Linv = _tri_inverse(_safe_cholesky(cov)[0])
-        done = torch.zeros(B, G, dtype=torch.bool, device=self.Xs.device)
-        converged = torch.zeros_like(done)
-        n_iter = torch.zeros(B, G, dtype=torch.long, device=self.Xs.device)
-        prev = torch.full((B, G), -math.inf, dtype=self.Xs.dtype, device=self.Xs.device)
-        W = self.W[:, None]
-        for _ in range(max_iter):
-            resp, ll = self.e_step(weights, means, Linv)
-            mean_ll = ll / W
+        dev = theta.device
+        if state is None:
+            done = torch.zeros(B, G, dtype=torch.bool, device=dev)
+            state = (done, torch.zeros_like(done), torch.zeros(B, G, dtype=torch.long, device=dev),
+                     torch.full((B, G), -math.inf, dtype=theta.dtype, device=dev))
+        done, converged, n_iter, prev = (v.clone() for v in state)
+        Winv = 1.0 / self.W[:, None]
+        for it in range(max_iter):
+            resp, ll = self.e_step(theta)
+            mean_ll = ll * Winv
             conv_now = (mean_ll - prev).abs() < tol
             prev = mean_ll
-            w_new, m_new, c_new, Li_new = self.m_step(resp * self.w[..., None], means, cov)
+            theta_new = self.m_step(resp, theta)
             # mixtures that converged earlier keep their parameters: batching does not change results
-            upd = (~done)[..., None].expand(B, G, K).reshape(B, G * K)
-            weights = torch.where(upd, w_new, weights)
-            means = torch.where(upd[..., None], m_new, means)
-            cov = torch.where(upd[..., None, None], c_new, cov)
-            Linv = torch.where(upd[..., None, None], Li_new, Linv)
-            n_iter = n_iter + (~done).long()
-            converged = converged | (~done & conv_now)
-            done = done | conv_now
-            if bool(done.all()):  # the one host sync per iteration
+            live = ~done
+            upd = live[..., None].expand(B, G, K).reshape(B, G * K, 1)
+            theta = torch.where(upd, theta_new, theta)
+            n_iter += live
+            converged |= live & conv_now
+            done |= conv_now
+            if (it + 1) % check_every == 0 and bool(done.all()):  # the one host sync per check
                 break
-        _, ll = self.e_step(weights, means, Linv)
-        return weights, means, cov, ll, n_iter, converged
+        _, ll = self.e_step(theta)
+        return theta, ll, (done, converged, n_iter, prev)
+
+
+def _take_groups(v: Tensor, idx: Tensor) -> Tensor:
+    """``v[b, idx[b, j]]`` for v (B, G, ...) and idx (B, G') -> (B, G', ...)."""
+    ix = idx.reshape(*idx.shape, *([1] * (v.dim() - 2)))
+    return torch.take_along_dim(v, ix, dim=1)
 
 
 def _tri_inverse(L: Tensor) -> Tensor:
@@ -549,10 +604,11 @@ def fit_gmm(
     *,
     reg_covar: float = 1e-6,
     max_iter: int = 300,
-    tol: float = 1e-8,
+    tol: float = 1e-4,
     init: Literal["time_bins", "kmeans++"] | GMMParams = "time_bins",
     n_init: int = 1,
     random_state: int | None = 0,
+    prune_after: int | None = 10,
     dtype: torch.dtype | None = torch.float64,
     device=None,
     clamp_components: bool = True,
@@ -579,7 +635,8 @@ def fit_gmm(
         Maximum EM iterations; 0 only evaluates the initialisation.
     tol : float
         Convergence threshold on the change of the per-sample log-likelihood (nats / sample, a
-        quantity independent of the data units).
+        quantity independent of the data units). The default 1e-4 is 10x stricter than
+        scikit-learn's 1e-3.
     init : "time_bins" or GMMParams
         ``"time_bins"``: deterministic; split column 0 into ``K`` bins of equal weight (weighted
         quantiles, ties kept together), hard responsibilities by bin, one M-step.
@@ -590,7 +647,13 @@ def fit_gmm(
     n_init : int
         Initialisations per (data set, candidate), all run in the same batched EM; the one with the
         highest final log-likelihood is kept (ties: the first). The first is ``init``, the others
-        weighted k-means++ seeds refined by 10 Lloyd iterations.
+        weighted k-means++ seeds (hard assignment to the nearest seed, no Lloyd refinement: more
+        diverse starts). Note that the seeds are drawn for the whole batch at once, so with
+        ``n_init > 1`` a batched fit is not bit-equal to separate fits.
+    prune_after : int or None
+        With ``n_init > 2``: all initialisations run this many EM iterations, then only the first
+        and the best of the others (by log-likelihood at that point) go on. The result is never
+        worse than ``n_init=1``. ``None``: no pruning.
     random_state : int or None
         Seed of the k-means++ initialisations (a private ``torch.Generator``; results are
         reproducible for a fixed seed). ``None`` draws a fresh seed.
@@ -660,6 +723,7 @@ def fit_gmm(
         cov = _masked_cov(expand(ini.covariances) / outer, em.active)
         weights = torch.where(em.active, expand(ini.weights), 0.0)
         weights = weights / weights.sum(-1, keepdim=True)
+        theta = em.pack(weights, means, cov)
     elif init in ("time_bins", "kmeans++"):
         if n_components is None:
             raise InputError("n_components is required unless init is a GMMParams")
@@ -691,29 +755,42 @@ def fit_gmm(
         if n_kpp:
             gen = torch.Generator(device=X.device)
             gen.manual_seed(int(random_state) if random_state is not None else int(torch.seed()))
-            parts.append(_kmeanspp_resp(Xs, w, k_eff.repeat(1, n_kpp), K, gen))
-        R = torch.cat(parts, dim=2).reshape(B, N, em.C) * w[..., None]
+            n_lloyd = _KPP_LLOYD if init == "kmeans++" else _KPP_LLOYD_EXTRA
+            parts.append(_kmeanspp_resp(Xs, w, k_eff.repeat(1, n_kpp), K, gen, n_lloyd=n_lloyd))
+        R = torch.cat(parts, dim=2).reshape(B, N, em.C)
         R = torch.where(em.active[:, None, :], R, 0.0)
-        weights, means, cov, _ = em.m_step(R, gmean, gcov)
+        theta = em.m_step(R, em.pack(gmean[..., 0], gmean, gcov))
     else:
         raise InputError(f"init must be 'time_bins' or a GMMParams, got {init!r}")
 
-    weights, means, cov, ll, n_iter, converged = em.run(weights, means, cov, int(max_iter), tol)
-    if em.G > n_cand:  # keep the best initialisation of every (data set, candidate)
-        n_in = em.G // n_cand
-        best = ll.reshape(B, n_in, n_cand).argmax(1)  # (B, n_cand), first on ties
+    max_iter = int(max_iter)
+    n_in = em.G // n_cand
+    P = theta.shape[-1]
 
-        def pick(v):
-            v = v.reshape(B, n_in, n_cand, *v.shape[2:]) if v.shape[1] == em.G else \
-                v.reshape(B, n_in, n_cand, K, *v.shape[2:])
-            ix = best.reshape(B, 1, n_cand, *([1] * (v.dim() - 3)))
-            return torch.take_along_dim(v, ix, dim=1).squeeze(1)
+    def keep_groups(em, theta, state, idx):  # idx (B, G'): the mixtures that go on
+        theta = _take_groups(theta.reshape(B, em.G, K, P), idx).reshape(B, idx.shape[1] * K, P)
+        return em.subset(idx), theta, tuple(_take_groups(v, idx) for v in state)
 
-        ll, n_iter, converged = pick(ll), pick(n_iter), pick(converged)
-        weights, means, cov = (pick(v).reshape(B, n_cand * K, *v.shape[2:]) for v in (weights, means, cov))
-        active = pick(em.active).reshape(B, n_cand * K)
+    if n_in > 2 and prune_after is not None and prune_after < max_iter:
+        # all initialisations run prune_after iterations; then the first (the deterministic one)
+        # and the best of the others go on, so more initialisations never do worse than one
+        theta, ll, state = em.run(theta, int(prune_after), tol)
+        best = 1 + ll.reshape(B, n_in, n_cand)[:, 1:].argmax(1)  # (B, n_cand), first on ties
+        cand = torch.arange(n_cand, device=X.device).expand(B, n_cand)
+        idx = torch.cat([cand, best * n_cand + cand], dim=1)  # groups g = init * n_cand + candidate
+        em, theta, state = keep_groups(em, theta, state, idx)
+        n_in = 2
+        theta, ll, state = em.run(theta, max_iter - int(prune_after), tol, state)
     else:
-        active = em.active
+        theta, ll, state = em.run(theta, max_iter, tol)
+    if n_in > 1:  # keep the best initialisation of every (data set, candidate)
+        best = ll.reshape(B, n_in, n_cand).argmax(1)  # (B, n_cand), first on ties
+        cand = torch.arange(n_cand, device=X.device).expand(B, n_cand)
+        em, theta, state = keep_groups(em, theta, state, best * n_cand + cand)
+        ll = _take_groups(ll, best * n_cand + cand)
+    _, converged, n_iter, _ = state
+    weights, means, cov = em.unpack(theta)
+    active = em.active
 
     # back to data units, x = loc + scale * xs; batch (B * n_cand) data set major
     Bo = B * n_cand
@@ -797,7 +874,7 @@ class GMM(torch.nn.Module):
         n_components: int | Sequence[int] | Literal["bic", "aic"] = "bic",
         reg_covar: float = 1e-6,
         max_iter: int = 300,
-        tol: float = 1e-8,
+        tol: float = 1e-4,
         k_range: tuple[int, int] = (1, 8),
         dtype: torch.dtype = torch.float64,
         device=None,

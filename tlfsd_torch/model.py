@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -59,6 +60,7 @@ ModeSelection = Literal["auto", "none"]
 
 # failure-weight fractions of eta* tried by the divergence-budget search (dense near the knife edge)
 _FAILED_ONLY_FRACTION = 0.9
+_POINTS_PER_DEMO = 50
 _FRACTIONS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99)
 
 
@@ -161,6 +163,7 @@ class TLFSD(nn.Module):
         eta: float | None = None,
         failure_strength: float | None = None,
         divergence_budget: float = 1.0,
+        budget: Literal["tube", "trust"] = "tube",
         strict: bool = False,
         constraint_mode: ConstraintMode = "exact",
         penalty: float = 1e6,
@@ -194,6 +197,9 @@ class TLFSD(nn.Module):
         self.eta = (1.0 if eta is None else float(eta)) if strict else eta
         self.failure_strength = failure_strength
         self.divergence_budget = float(divergence_budget)
+        if budget not in ("tube", "trust"):
+            raise InputError(f"budget must be 'tube' or 'trust', got {budget!r}")
+        self.budget = budget
         self.strict = strict
         self.constraint_mode = constraint_mode
         self.penalty = penalty
@@ -234,6 +240,8 @@ class TLFSD(nn.Module):
             raise DimensionMismatchError(
                 f"successful demos have n={S.shape[-1]} coordinates, failed ones n={F.shape[-1]}"
             )
+        if S.shape[0] == 0:
+            S = S.new_zeros(0, self.n_points, F.shape[-1])
         self.successful_ = S
         self.failed_ = F
         self.n_dims_ = int((S if S.shape[0] else F).shape[-1])
@@ -251,6 +259,11 @@ class TLFSD(nn.Module):
         self.encodings_ = encs[: len(groups)]
         self.failed_encoding_ = encs[len(groups)] if F.shape[0] else None
         self._hazard_points()
+        if self.encodings_:
+            e = self.encodings_[0]
+            r = S - e.mean
+            # the demonstrated tube: every successful demo lies within Mahalanobis radius kappa
+            self._tube2 = float(torch.einsum("mti,tij,mtj->mt", r, e.precision, r).amax())
         self._plans = {}
         self._fitted = True
         return self
@@ -277,10 +290,16 @@ class TLFSD(nn.Module):
             N = s.shape[0] * T
             X[i, :N, 0] = self.t_.repeat(s.shape[0])
             X[i, :N, 1:] = s.reshape(-1, n)
-            W[i, :N] = 1.0
+            # Resampled points are not independent samples: weigh them so that every demo counts
+            # as _POINTS_PER_DEMO samples whatever T is, which makes BIC's choice of K independent
+            # of the resolution (uniform weights do not change the EM solution itself).
+            W[i, :N] = _POINTS_PER_DEMO / T
         if self.n_components == "bic":
             Ks = list(range(self.k_range[0], self.k_range[1] + 1))
-            params = fit_gmm(X, Ks, sample_weight=W, reg_covar=self.reg_covar)
+            with warnings.catch_warnings():
+                # small sets support fewer components than the sweep's top; clamping them is intended
+                warnings.filterwarnings("ignore", message="n_components .* exceeds")
+                params = fit_gmm(X, Ks, sample_weight=W, reg_covar=self.reg_covar)
             params = select_n_components(params, "bic", n_candidates=len(Ks))
         else:
             params = fit_gmm(X, int(self.n_components), sample_weight=W, reg_covar=self.reg_covar)
@@ -481,8 +500,20 @@ class TLFSD(nn.Module):
             )
         if not bool(factor.ok.all()):  # cannot happen below eta*, but never hand out an unbounded solve
             raise IndefiniteObjectiveError("internal: a failure weight below eta* did not factor", eta_critical=float(eta_c.min()))
-        plan = _Plan(A=A, a=a, F=F, f=f, eta_critical=eta_c, etas=etas, factor=factor,
-                     extra={"lams": lams, "w": w, "H": H})
+        extra = {"lams": lams, "w": w, "H": H}
+        if ref_line is None:
+            # The solution is affine in the constraint values: X(c) = X(0) + sum_j (X(e_j) - X(0)) c_j.
+            # Solving once for the 1 + k n unit value sets makes every later reproduction (any
+            # number of start points) a small matrix product instead of banded solves.
+            k, nn = cons.index.numel(), self.n_dims_
+            unit = torch.zeros(1 + k * nn, k * nn, dtype=self.dtype, device=self.device)
+            unit[1:] = torch.eye(k * nn, dtype=self.dtype, device=self.device)
+            vals = Constraints(cons.index, unit.reshape(1 + k * nn, k, nn), True)
+            h = a[:, None] - etas[..., None, None] * f[:, None]  # (C, G, T, n)
+            Z = factor.solve(self._rhs(H, h, vals))  # (C, G, T, n, 1 + k n)
+            extra["basis0"] = Z[..., 0]
+            extra["basisK"] = Z[..., 1:] - Z[..., :1]
+        plan = _Plan(A=A, a=a, F=F, f=f, eta_critical=eta_c, etas=etas, factor=factor, extra=extra)
         if cacheable:
             self._plans[key] = plan
         return plan
@@ -519,26 +550,32 @@ class TLFSD(nn.Module):
             ref_line = self._reference_line(cons)
         plan = self._plan(cons, ref_line)
         C, G = plan.etas.shape
-        H = plan.extra["H"]
-        h = plan.a[:, None] - plan.etas[..., None, None] * plan.f[:, None]  # (C, G, T, n)
-        rhs = self._rhs(H, h, cons)  # (C, G, T, n, R)
         ar = torch.arange(R, device=self.device)
         if ref_line is not None:
             # failed-only: candidate r is the problem of constraint set r (its own reference line)
+            H = plan.extra["H"]
+            h = plan.a[:, None] - plan.etas[..., None, None] * plan.f[:, None]  # (C, G, T, n)
+            rhs = self._rhs(H, h, cons)  # (C, G, T, n, R)
             Xout = plan.factor.solve(rhs[ar, :, :, :, ar])[:, 0]  # (R, T, n)
             cidx = torch.zeros(R, dtype=torch.long, device=self.device)
             gsel = torch.zeros(R, dtype=torch.long, device=self.device)
-            eta_used = plan.etas[ar, 0]
-            eta_crit = plan.eta_critical
         else:
-            X = plan.factor.solve(rhs).permute(0, 1, 4, 2, 3)  # (C, G, R, T, n)
-            g = self._budget_choice(plan, X)  # (C, R)
-            Xc = X.gather(1, g[:, None, :, None, None].expand(C, 1, R, T, n))[:, 0]  # (C, R, T, n)
-            cidx = self._select_mode(Xc)  # (R,)
-            Xout = Xc[cidx, ar]
-            gsel = g[cidx, ar]
-            eta_used = plan.etas[cidx, gsel]
-            eta_crit = plan.eta_critical[cidx]
+            B0, BK = plan.extra["basis0"], plan.extra["basisK"]  # (C, G, T, n), (C, G, T, n, k n)
+            cv = cons.value.reshape(R, -1)
+            # 1. the mode: each candidate's success-only solution (eta = 0), farthest from the hazard
+            X0 = B0[:, 0, None] + torch.einsum("ctij,rj->crti", BK[:, 0], cv)  # (C, R, T, n)
+            cidx = self._select_mode(X0)
+            # 2. the failure weight within that mode: the divergence budget over the eta grid
+            Xout = X0.new_empty(R, T, n)
+            gsel = torch.zeros(R, dtype=torch.long, device=self.device)
+            for c in torch.unique(cidx).tolist():
+                rows = (cidx == c).nonzero()[:, 0]
+                Xg = B0[c, :, None] + torch.einsum("gtij,rj->grti", BK[c], cv[rows])  # (G, Rc, T, n)
+                g = self._budget_choice(plan, Xg, c)  # (Rc,)
+                Xout[rows] = Xg[g, torch.arange(rows.numel(), device=self.device)]
+                gsel[rows] = g
+        eta_used = plan.etas[cidx, gsel]
+        eta_crit = plan.eta_critical[cidx]
         if not torch.isfinite(Xout).all():
             raise FloatingPointError("non-finite reproduction; please report this with your data")
         if not cons.batched:
@@ -576,23 +613,33 @@ class TLFSD(nn.Module):
         s = self.t_[None, :, None]
         return first[:, None] * (1 - s) + last[:, None] * s
 
-    def _budget_choice(self, plan: _Plan, X: Tensor) -> Tensor:
-        """Index into the eta grid of each candidate and problem, ``(C, R)``.
+    def _budget_choice(self, plan: _Plan, X: Tensor, c: int) -> Tensor:
+        """Index into candidate ``c``'s eta grid for each problem; ``X (G, R, T, n)`` -> ``(R,)``.
 
-        The largest ``eta`` whose solution stays within the divergence budget of the
-        successful-only one: ``(X - X0)^T A (X - X0) <= budget * T``, ``A`` the successful and
-        elastic Hessian. ``D(eta)`` grows with ``eta`` (a trust-region path), so this is the root
-        of ``D(eta) = budget * T`` on the grid.
+        ``budget="tube"`` (default): the largest ``eta`` (before the first violation) whose
+        solution keeps every point inside the demonstrated tube, i.e. its squared Mahalanobis
+        distance under the whole successful set's GMR at most ``divergence_budget`` times the
+        largest one of any successful demo, or at most what the success-only solution (``eta =
+        0``) already has where a displaced start puts it outside. ``budget="trust"``: the trust
+        region ``(X - X0)^T A (X - X0) <= divergence_budget * T`` in the successful + elastic
+        metric ``A``. Both grow with ``eta`` along the path, so this is a 1-D root find on the grid.
         """
-        C, G, R, T, n = X.shape
+        G, R, T, n = X.shape
         if G == 1:
-            return torch.zeros(C, R, dtype=torch.long, device=X.device)
-        d = (X - X[:, :1]).permute(0, 1, 3, 4, 2)  # (C, G, T, n, R)
-        Ad = band_matvec(plan.A[:, None], d)
-        D = (d * Ad).sum(dim=(2, 3))  # (C, G, R)
-        ok = D <= self.divergence_budget * T
-        gi = torch.arange(G, device=X.device)[None, :, None].expand(C, G, R)
-        return torch.where(ok, gi, torch.zeros_like(gi)).amax(1)
+            return torch.zeros(R, dtype=torch.long, device=X.device)
+        if self.budget == "tube":
+            e = self.encodings_[0]
+            r = X - e.mean
+            maha = torch.einsum("grti,tij,grtj->grt", r, e.precision, r)  # (G, R, T)
+            allowed = maha[:1].clamp(min=self._tube2 * self.divergence_budget)
+            ok = (maha <= allowed * (1 + 1e-9)).all(-1)  # (G, R)
+        else:
+            d = (X - X[:1]).permute(1, 0, 2, 3)  # (R, G, T, n)
+            Ad = band_matvec(plan.A[c], d.reshape(R * G, T, n)).reshape(R, G, T, n)
+            ok = ((d * Ad).sum(dim=(2, 3)) <= self.divergence_budget * T).T  # (G, R)
+        ok = torch.cumprod(ok.to(torch.int64), dim=0).bool()  # stop at the first violation
+        gi = torch.arange(G, device=X.device)[:, None].expand(G, R)
+        return torch.where(ok, gi, torch.zeros_like(gi)).amax(0)
 
     def _select_mode(self, Xc: Tensor) -> Tensor:
         """Among candidate modes ``(C, R, T, n)``, the one that keeps farthest from the hazard.

@@ -55,7 +55,7 @@ __all__ = [
     "solve_banded",
 ]
 
-# Below this many super-blocks the chain is padded once up to 2**k - 1 blocks, so that no level of
+# Below this many super-blocks (times batch size) the chain is padded once up to 2**k - 1 blocks, so that no level of
 # the reduction needs its own padding (fewer torch calls: that is what costs for small problems).
 _PAD_ONCE_MAX = 1024
 
@@ -169,7 +169,7 @@ def dense_to_band(H: Tensor, n: int, p: int) -> Tensor:
     return torch.stack(cols, dim=-3)
 
 
-def band_matvec(Hb: Tensor, x: Tensor) -> Tensor:
+def band_matvec(Hb: Tensor, x: Tensor, *, columns: bool | None = None) -> Tensor:
     """Multiply a block-banded matrix by vectors, ``H @ x``, without forming ``H``.
 
     Parameters
@@ -178,6 +178,8 @@ def band_matvec(Hb: Tensor, x: Tensor) -> Tensor:
         Lower-band storage.
     x : Tensor, shape (..., T, n) or (..., T, n, R)
         Vectors (or ``R`` columns); batch dims broadcast against those of ``Hb``.
+    columns : bool, optional
+        Disambiguates the shape of ``x`` as in :meth:`BandedCholesky.solve`.
 
     Returns
     -------
@@ -185,7 +187,7 @@ def band_matvec(Hb: Tensor, x: Tensor) -> Tensor:
         ``H @ x``.
     """
     T, p, n = _check_band(Hb)
-    vec = _is_vector_rhs(x, T, n, None)
+    vec = _is_vector_rhs(x, T, n, columns)
     X = x.unsqueeze(-1) if vec else x
     Hb = _sym_diag(Hb) * _valid_mask(T, p, Hb).to(Hb.dtype)
     Hb = Hb.unsqueeze(-5)  # (..., 1, T, p+1, n, n): lets the column axis broadcast below
@@ -264,6 +266,250 @@ def _super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor, T
     return D, torch.cat([z, Lraw, z], dim=1)
 
 
+# ----------------------------------------------------------------------------------------------
+# Batch-last engine for small blocks
+# ----------------------------------------------------------------------------------------------
+#
+# For super-blocks of size m <= _BL_MAX_M the factorisation is not a batch of tiny LAPACK/bmm calls
+# (whose per-matrix overhead dominated: ~50k 3x3 blocks for 1000 problems at T=100) but
+# elementwise torch arithmetic on long vectors: a block is stored "batch last", as (m, m, *S) with
+# S = (blocks, problems), and the m x m Cholesky elimination, the triangular products and the Schur
+# updates are unrolled over the m rows. Two schedules share it:
+#
+# - "cr": the odd-even (cyclic) reduction described above, O(m log N) torch calls;
+# - "seq": the ordinary sequential block Cholesky sweep over the N super-blocks, vectorised over
+#   the batch only. O(m N) torch calls but about half the arithmetic and no fill-in: the faster
+#   one when there are many more problems than super-blocks (e.g. 1000 problems at T=100).
+#
+# Everything is out of place, so autograd works through both as well.
+
+_BL_MAX_M = 8  # super-blocks up to this size take the batch-last path (LAPACK/bmm above it)
+_BL_SEQ_MIN_BATCH = 256  # the sequential sweep needs at least this many problems ...
+_BL_SEQ_BATCH_PER_BLOCK = 2  # ... and at least this many per super-block
+_BL_LOOP_MIN = 1 << 16  # products whose broadcast intermediate would exceed this accumulate term by term
+_FORCE_PATH: str | None = None  # tests: "lapack", "cr" or "seq" overrides the choice
+
+
+def _bl_mat(A: Tensor, X: Tensor) -> Tensor:
+    """Batch-last matrix product ``A @ X``: ``A`` (a, k, *S), ``X`` (k, b, *S) -> (a, b, *S)."""
+    a, k = A.shape[0], A.shape[1]
+    if a * X.numel() <= _BL_LOOP_MIN:
+        return (A.unsqueeze(2) * X.unsqueeze(0)).sum(1)
+    out = A[:, 0].unsqueeze(1) * X[0].unsqueeze(0)
+    for i in range(1, k):
+        out = torch.addcmul(out, A[:, i].unsqueeze(1), X[i].unsqueeze(0))
+    return out
+
+
+def _bl_vec(A: Tensor, X: Tensor) -> Tensor:
+    """Batch-last ``A @ X`` on right-hand sides: ``A`` (a, k, *S), ``X`` (k, *S, R) -> (a, *S, R)."""
+    a, k = A.shape[0], A.shape[1]
+    if a * X.numel() <= _BL_LOOP_MIN:
+        return (A.unsqueeze(-1) * X.unsqueeze(0)).sum(1)
+    out = A[:, 0].unsqueeze(-1) * X[0]
+    for i in range(1, k):
+        out = torch.addcmul(out, A[:, i].unsqueeze(-1), X[i])
+    return out
+
+
+def _bl_eliminate(Z: Tensor, m: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Cholesky elimination of the leading ``m x m`` block of ``Z`` (m, w, *S), unrolled over rows.
+
+    With ``C C^T = Z[:, :m]`` returns ``E = C^{-1} Z[:, m:]`` (m, w-m, *S), ``rs = 1 / diag(C)``
+    (m, *S) and ``good`` (m, *S), False where a pivot was not positive. A failed pivot is replaced
+    by one (the block's other entries are kept), so the values stay finite and gradients stay
+    finite: the element is reported through ``good`` and masked by the caller.
+    """
+    rows, rss, goods = [], [], []
+    rest = Z
+    for j in range(m):
+        piv = rest[0, 0]
+        good = piv > 0
+        rs = torch.where(good, piv, 1.0).rsqrt()
+        row = rest[0, 1:] * rs  # row j of C^{-1} Z, columns j+1 ...
+        rows.append(row[m - 1 - j :])
+        rss.append(rs)
+        goods.append(good)
+        if j + 1 < m:
+            rest = torch.addcmul(rest[1:, 1:], (rest[1:, 0] * rs).unsqueeze(1), row.unsqueeze(0), value=-1.0)
+    return torch.stack(rows), torch.stack(rss), torch.stack(goods)
+
+
+def _bl_eye(m: int, like: Tensor, *shape: int) -> Tensor:
+    return torch.eye(m, dtype=like.dtype, device=like.device).reshape(m, m, *([1] * len(shape))).expand(m, m, *shape)
+
+
+@dataclass
+class _BLFactor:
+    """Batch-last factor (problems last). ``Ci`` = ``C^{-1}`` of the pivots, ``Wn`` = ``-C^{-1} B``.
+
+    ``kind == "cr"``: per level ``Ci`` (m, m, Ne, B), ``Wn`` (m, 2m, Ne, B) (``B`` = couplings to
+    the left and right kept neighbours), ``padded``; ``top_Ci``/``top_Dinv`` (m, m, 1, B).
+    ``kind == "seq"``: ``Ci[i]`` (m, m, B) for every super-block, ``Wn[i]`` (m, m, B) its coupling
+    to the next one (``H = L L^T``, ``L`` block bidiagonal with diagonal ``C_i``, sub-diagonal
+    ``-Wn_i^T``).
+    """
+
+    kind: str
+    Ci: list[Tensor]
+    Wn: list[Tensor]
+    padded: list[bool]
+    top_Ci: Tensor | None = None
+    top_Dinv: Tensor | None = None
+
+    def map(self, fn) -> _BLFactor:
+        return _BLFactor(
+            self.kind,
+            [fn(t) for t in self.Ci],
+            [fn(t) for t in self.Wn],
+            self.padded,
+            None if self.top_Ci is None else fn(self.top_Ci),
+            None if self.top_Dinv is None else fn(self.top_Dinv),
+        )
+
+
+def _bl_cr_factor(D: Tensor, P: Tensor, m: int, pad_once: bool) -> tuple[_BLFactor, Tensor, Tensor, int]:
+    """Odd-even reduction on batch-last ``D`` (m, m, N, B) and ``P = -L`` (m, m, N+1, B).
+
+    Returns the factor, ``ok`` (B,), ``logdet`` (B,) and the padded chain length.
+    """
+    N, B = D.shape[2], D.shape[3]
+    if pad_once:
+        target = 1
+        while target < N:
+            target = 2 * target + 1
+        if target > N:
+            D = torch.cat([D, _bl_eye(m, D, target - N, B)], dim=2)
+            P = torch.cat([P, P.new_zeros(m, m, target - N, B)], dim=2)
+            N = target
+    N0 = N
+    Cis, Wns, pads, rss, goods = [], [], [], [], []
+    while N > 1:
+        padded = N % 2 == 0
+        if padded:
+            D = torch.cat([D, _bl_eye(m, D, 1, B)], dim=2)
+            P = torch.cat([P, P.new_zeros(m, m, 1, B)], dim=2)
+            N += 1
+        Ne = (N + 1) // 2
+        # eliminated blocks e = 0, 2, ...: [D_e | I | -H[e, e-1] | -H[e, e+1]]
+        Z = torch.cat([D[:, :, 0::2], _bl_eye(m, D, Ne, B), P[:, :, 0::2], P[:, :, 1::2].transpose(0, 1)], dim=1)
+        E, rs, good = _bl_eliminate(Z, m)
+        Wn = E[:, m:]
+        G = _bl_mat(Wn.transpose(0, 1), Wn)  # (2m, 2m, Ne, B)
+        D = D[:, :, 1::2] - G[m:, m:, :-1] - G[:m, :m, 1:]
+        P = G[m:, :m]
+        Cis.append(E[:, :m])
+        Wns.append(Wn)
+        pads.append(padded)
+        rss.append(rs)
+        goods.append(good)
+        N = D.shape[2]
+    E, rs, good = _bl_eliminate(torch.cat([D, _bl_eye(m, D, 1, B)], dim=1), m)
+    rss.append(rs)
+    goods.append(good)
+    fac = _BLFactor("cr", Cis, Wns, pads, E, _bl_mat(E.transpose(0, 1), E))
+    ok = torch.cat(goods, dim=1).flatten(0, 1).all(0)
+    logdet = -2.0 * torch.cat(rss, dim=1).log().sum((0, 1))
+    return fac, ok, logdet, N0
+
+
+def _bl_seq_factor(D: Tensor, P: Tensor, m: int) -> tuple[_BLFactor, Tensor, Tensor]:
+    """Sequential block Cholesky of batch-last ``D`` (m, m, N, B), ``P = -L`` (m, m, N+1, B)."""
+    N, B = D.shape[2], D.shape[3]
+    eye = _bl_eye(m, D, B)
+    Cis, Wns, rss, goods = [], [], [], []
+    G = None
+    for i in range(N):
+        S = D[:, :, i] if G is None else D[:, :, i] - G
+        last = i + 1 == N
+        Z = torch.cat([S, eye] if last else [S, eye, P[:, :, i + 1].transpose(0, 1)], dim=1)
+        E, rs, good = _bl_eliminate(Z, m)
+        Cis.append(E[:, :m])
+        if not last:
+            Wn = E[:, m:]
+            Wns.append(Wn)
+            G = _bl_mat(Wn.transpose(0, 1), Wn)
+        rss.append(rs)
+        goods.append(good)
+    ok = torch.stack(goods).flatten(0, 1).all(0)
+    logdet = -2.0 * torch.stack(rss).log().sum((0, 1))
+    return _BLFactor("seq", Cis, Wns, [False] * N), ok, logdet
+
+
+def _bl_interleave(xe: Tensor, xo: Tensor, padded: bool) -> Tensor:
+    """Merge eliminated (even) and kept (odd) solutions (m, Ne|No, B, R) back into chain order."""
+    Ne, No = xe.shape[1], xo.shape[1]
+    out = xe.new_empty(xe.shape[0], Ne + No, *xe.shape[2:])
+    out[:, 0::2] = xe
+    out[:, 1::2] = xo
+    return out[:, :-1] if padded else out
+
+
+def _bl_neighbours(x: Tensor) -> Tensor:
+    """For eliminated blocks, ``[x_{e-1}; x_{e+1}]`` (2m, No+1, B, R) from kept ``x`` (m, No, B, R)."""
+    z = x.new_zeros(x.shape[0], 1, *x.shape[2:])
+    xp = torch.cat([z, x, z], dim=1)
+    return torch.cat([xp[:, :-1], xp[:, 1:]], dim=0)
+
+
+def _bl_solve(f: _BLFactor, X: Tensor) -> Tensor:
+    """``H^{-1} X`` for batch-last ``X`` (m, N, B, R)."""
+    m = X.shape[0]
+    if f.kind == "seq":
+        N = X.shape[1]
+        ys = []
+        y = None
+        for i in range(N):
+            r = X[:, i] if y is None else X[:, i] + _bl_vec(f.Wn[i - 1].transpose(0, 1), y)
+            y = _bl_vec(f.Ci[i], r)
+            ys.append(y)
+        xs = [None] * N
+        x = None
+        for i in reversed(range(N)):
+            r = ys[i] if x is None else ys[i] + _bl_vec(f.Wn[i], x)
+            x = _bl_vec(f.Ci[i].transpose(0, 1), r)
+            xs[i] = x
+        return torch.stack(xs, dim=1)
+    saved = []
+    for Ci, Wn, padded in zip(f.Ci, f.Wn, f.padded, strict=True):
+        if padded:
+            X = torch.cat([X, X.new_zeros(m, 1, *X.shape[2:])], dim=1)
+        y = _bl_vec(Ci, X[:, 0::2])  # C_e^{-1} b_e
+        saved.append(y)
+        t = _bl_vec(Wn.transpose(0, 1), y)  # -B_e^T D_e^{-1} b_e, to the left and right neighbours
+        X = X[:, 1::2] + t[m:, :-1] + t[:m, 1:]
+    x = _bl_vec(f.top_Dinv, X)
+    for Ci, Wn, padded, y in zip(reversed(f.Ci), reversed(f.Wn), reversed(f.padded), reversed(saved), strict=True):
+        xe = _bl_vec(Ci.transpose(0, 1), y + _bl_vec(Wn, _bl_neighbours(x)))
+        x = _bl_interleave(xe, x, padded)
+    return x
+
+
+def _bl_solve_sqrt_t(f: _BLFactor, X: Tensor) -> Tensor:
+    """``U^{-1} X`` with ``H = U^T U`` (see :meth:`BandedCholesky.solve_sqrt_t`), batch-last."""
+    m = X.shape[0]
+    if f.kind == "seq":
+        N = X.shape[1]
+        xs = [None] * N
+        x = None
+        for i in reversed(range(N)):
+            r = X[:, i] if x is None else X[:, i] + _bl_vec(f.Wn[i], x)
+            x = _bl_vec(f.Ci[i].transpose(0, 1), r)
+            xs[i] = x
+        return torch.stack(xs, dim=1)
+    parts = []
+    for padded in f.padded:
+        if padded:
+            X = torch.cat([X, X.new_zeros(m, 1, *X.shape[2:])], dim=1)
+        parts.append(X[:, 0::2])
+        X = X[:, 1::2]
+    x = _bl_vec(f.top_Ci.transpose(0, 1), X)
+    for Ci, Wn, padded, z in zip(reversed(f.Ci), reversed(f.Wn), reversed(f.padded), reversed(parts), strict=True):
+        xe = _bl_vec(Ci.transpose(0, 1), z + _bl_vec(Wn, _bl_neighbours(x)))
+        x = _bl_interleave(xe, x, padded)
+    return x
+
+
 @dataclass
 class _Level:
     """One level of the odd-even reduction (eliminated blocks ``e = 0, 2, 4, ...``)."""
@@ -301,10 +547,12 @@ class BandedCholesky:
     p: int
     _m: int = field(repr=False)
     _N: int = field(repr=False)  # super-blocks at level 0 (after padding)
-    _levels: list[_Level] = field(repr=False)
-    _top_inv: Tensor = field(repr=False)  # (B, 1, m, m) inverse of the last pivot
-    _top_C: Tensor = field(repr=False)  # (B, 1, m, m) its Cholesky factor
     _logdet: Tensor = field(repr=False)  # (B,)
+    _levels: list[_Level] = field(default_factory=list, repr=False)
+    _top_inv: Tensor | None = field(default=None, repr=False)  # (B, 1, m, m) inverse of the last pivot
+    _top_C: Tensor | None = field(default=None, repr=False)  # (B, 1, m, m) its Cholesky factor
+    _bl: _BLFactor | None = field(default=None, repr=False)  # batch-last factor (small blocks)
+    _all_ok: bool = field(default=False, repr=False)  # every element positive definite (skip NaN masking)
 
     # -- helpers ---------------------------------------------------------------------------------
 
@@ -343,8 +591,9 @@ class BandedCholesky:
         if folded:
             X = X.reshape(self.T, self.n, -1, R).permute(2, 0, 1, 3)
         X = X.reshape(*shape, self.T, self.n, R)
-        okb = self.ok.reshape(*self.batch_shape, 1, 1, 1)
-        X = torch.where(okb, X, torch.full((), float("nan"), dtype=X.dtype, device=X.device))
+        if not self._all_ok:
+            okb = self.ok.reshape(*self.batch_shape, 1, 1, 1)
+            X = torch.where(okb, X, torch.full((), float("nan"), dtype=X.dtype, device=X.device))
         return X.squeeze(-1) if vec else X
 
     def _expand_factor(self, shape: torch.Size) -> BandedCholesky:
@@ -357,6 +606,13 @@ class BandedCholesky:
             rest = tuple(t.shape[1:])
             return t.reshape(tuple(Bf) + rest).expand(tuple(shape) + rest).reshape((-1,) + rest)
 
+        Bf1 = (1,) * (len(shape) - len(Bf)) + tuple(Bf)
+
+        def ex_last(t: Tensor) -> Tensor:  # batch-last tensors: (..., B)
+            rest = tuple(t.shape[:-1])
+            return t.reshape(rest + Bf1).expand(rest + tuple(shape)).reshape(rest + (-1,))
+
+        bl = None if self._bl is None else self._bl.map(ex_last)
         levels = [_Level(ex(lv.Q), ex(lv.M), ex(lv.C), lv.padded) for lv in self._levels]
         return BandedCholesky(
             ok=self.ok.expand(shape),
@@ -367,9 +623,11 @@ class BandedCholesky:
             _m=self._m,
             _N=self._N,
             _levels=levels,
-            _top_inv=ex(self._top_inv),
-            _top_C=ex(self._top_C),
+            _top_inv=None if self._top_inv is None else ex(self._top_inv),
+            _top_C=None if self._top_C is None else ex(self._top_C),
             _logdet=ex(self._logdet),
+            _bl=bl,
+            _all_ok=self._all_ok,
         )
 
     @staticmethod
@@ -408,6 +666,9 @@ class BandedCholesky:
         """
         X, vec, shape, R, folded = self._prepare(b, columns)
         f = self._expand_factor(shape) if not folded else self
+        if f._bl is not None:
+            x = _bl_solve(f._bl, X.permute(2, 1, 0, 3)).permute(2, 1, 0, 3)
+            return self._finish(x, vec, shape, R, folded)
         m = self._m
         saved = []
         for lv in f._levels:
@@ -445,6 +706,9 @@ class BandedCholesky:
         """
         X, vec, shape, R, folded = self._prepare(z, columns)
         f = self._expand_factor(shape) if not folded else self
+        if f._bl is not None:
+            x = _bl_solve_sqrt_t(f._bl, X.permute(2, 1, 0, 3)).permute(2, 1, 0, 3)
+            return self._finish(x, vec, shape, R, folded)
         parts = []
         for lv in f._levels:
             if lv.padded:
@@ -472,23 +736,55 @@ class BandedCholesky:
         return torch.where(self.ok, ld, torch.full((), float("nan"), dtype=ld.dtype, device=ld.device))
 
 
-def _chol_pivots(De: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Cholesky factor and inverse of a batch of pivot blocks, replacing failures by identity.
+# Above this many pivot blocks per level the triangular solve is unrolled over the block's rows
+# (vectorised over blocks): LAPACK's trsm is one call per tiny block on CPU, ~5x slower (measured).
+_UNROLL_MIN_BLOCKS = 2000
 
-    Returns ``(C, Dinv, fail, De_used)``; ``fail`` (B, Ne) is True where the block was not
-    positive definite.
+
+def _forward_subst(C: Tensor, R: Tensor) -> Tensor:
+    """``C^{-1} R`` for lower triangular ``C`` (K, m, m) and ``R`` (K, m, r)."""
+    m = C.shape[-1]
+    if C.shape[0] < _UNROLL_MIN_BLOCKS or m > 8:
+        return torch.linalg.solve_triangular(C, R, upper=False)
+    rows: list[Tensor] = []
+    for i in range(m):
+        acc = R[:, i, :]
+        for k in range(i):
+            acc = acc - C[:, i, k, None] * rows[k]
+        rows.append(acc / C[:, i, i, None])
+    return torch.stack(rows, dim=1)
+
+
+def _chol_pivots(De: Tensor, Bc: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Factor a batch of pivot blocks (B, Ne, m, m), replacing failures by identity.
+
+    Returns ``(C, F, fail)``: the lower Cholesky factor ``C``, ``F = Y^T Y`` with
+    ``Y = C^{-1} [I, Bc]`` (so ``F = [[D^{-1}, D^{-1} Bc], [Bc^T D^{-1}, Bc^T D^{-1} Bc]]``: every
+    product the reduction needs in one batched matmul) and ``fail`` (B, Ne), True where the block
+    was not positive definite.
     """
     C, info = torch.linalg.cholesky_ex(De)
     fail = info != 0
+    m = De.shape[-1]
+    eye = torch.eye(m, dtype=De.dtype, device=De.device)
     if bool(fail.any()):
         # Redo with identity in place of the failing blocks, so that all values (and gradients)
         # stay finite; the affected batch elements are reported through `ok` and masked later.
-        eye = torch.eye(De.shape[-1], dtype=De.dtype, device=De.device)
-        De = torch.where(fail[..., None, None], eye, De)
-        C, _ = torch.linalg.cholesky_ex(De)
-    # A 3x3 LU inverse is cheaper than cholesky_inverse or triangular solves on CPU (measured).
-    Dinv, _ = torch.linalg.inv_ex(De)
-    return C, Dinv, fail, De
+        C, _ = torch.linalg.cholesky_ex(torch.where(fail[..., None, None], eye, De))
+    lead = C.shape[:-2]
+    rhs = eye.expand(*lead, m, m) if Bc is None else torch.cat([eye.expand(*lead, m, m), Bc], dim=-1)
+    Y = _forward_subst(C.reshape(-1, m, m), rhs.reshape(-1, m, rhs.shape[-1]))
+    Y = Y.reshape(*lead, m, rhs.shape[-1])
+    return C, Y.mT @ Y, fail
+
+
+def _choose_path(m: int, N: int, B: int) -> str:
+    """Which factorisation to run for ``B`` chains of ``N`` super-blocks of size ``m``."""
+    if m > _BL_MAX_M:
+        return "lapack"
+    if B >= _BL_SEQ_MIN_BATCH and B >= _BL_SEQ_BATCH_PER_BLOCK * N:
+        return "seq"
+    return "cr"
 
 
 def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
@@ -522,7 +818,26 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
     m = max(p, 1) * n
     N = -(-T // p) if p else T
     D, L = _super_blocks(Hb, T, p, n, N)
-    if N < _PAD_ONCE_MAX:
+    path = _FORCE_PATH or _choose_path(m, N, Bsz)
+    if path != "lapack":
+        # batch-last: (m, m, N, B) and the negated couplings P = -L (m, m, N+1, B)
+        Dl = D.permute(2, 3, 1, 0).contiguous()
+        Pl = -L.permute(2, 3, 1, 0)
+        if path == "seq":
+            bl, ok, logdet = _bl_seq_factor(Dl, Pl, m)
+            N0 = N
+        else:
+            bl, ok, logdet, N0 = _bl_cr_factor(Dl, Pl, m, Bsz * N < _PAD_ONCE_MAX)
+        all_ok = bool(ok.all())
+        fac = BandedCholesky(
+            ok=ok.reshape(batch_shape), batch_shape=batch_shape, T=T, n=n, p=p, _m=m, _N=N0,
+            _logdet=logdet, _bl=bl, _all_ok=all_ok,
+        )
+        if check and not all_ok:
+            first = int(torch.nonzero(~ok)[0, 0])
+            raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
+        return fac
+    if Bsz * N < _PAD_ONCE_MAX:
         target = 1
         while target < N:
             target = 2 * target + 1
@@ -544,21 +859,22 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
             N += 1
         # Eliminated blocks e = 0, 2, ..., N-1; couplings H[e, e-1] = L[e], H[e, e+1] = L[e+1]^T.
         Bc = torch.cat([L[:, 0::2], L[:, 1::2].mT], dim=-1)  # (B, Ne, m, 2m)
-        C, Dinv, fail, _ = _chol_pivots(D[:, 0::2])
+        C, F, fail = _chol_pivots(D[:, 0::2], Bc)
         fails.append(fail)
-        M = Dinv @ Bc
-        G = Bc.mT @ M  # [H[e-1,e]; H[e+1,e]] D_e^{-1} [H[e,e-1], H[e,e+1]]
+        M = F[..., :m, m:]  # D_e^{-1} [H[e,e-1], H[e,e+1]]
+        G = F[..., m:, m:]  # [H[e-1,e]; H[e+1,e]] D_e^{-1} [H[e,e-1], H[e,e+1]]
         # Schur complement on the kept blocks o = 1, 3, ...: left neighbour e = o-1 contributes its
         # "right" part, right neighbour e = o+1 its "left" part; the new coupling goes o -> o-2.
         D = D[:, 1::2] - G[:, :-1, m:, m:] - G[:, 1:, :m, :m]
         L = -G[:, :, m:, :m]
         logdet = logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2))
-        levels.append(_Level(torch.cat([Dinv, M.mT], dim=-2), M, C, padded))
+        levels.append(_Level(F[..., :, :m], M, C, padded))
         N = D.shape[1]
-    C, Dinv, fail, _ = _chol_pivots(D)
+    C, Dinv, fail = _chol_pivots(D)
     fails.append(fail)
     logdet = 2.0 * (logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2)))
     ok = ~torch.cat(fails, dim=1).any(dim=1)
+    all_ok = bool(ok.all())
     fac = BandedCholesky(
         ok=ok.reshape(batch_shape),
         batch_shape=batch_shape,
@@ -571,8 +887,9 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
         _top_inv=Dinv,
         _top_C=C,
         _logdet=logdet,
+        _all_ok=all_ok,
     )
-    if check and not bool(ok.all()):
+    if check and not all_ok:
         first = int(torch.nonzero(~ok)[0, 0])
         raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
     return fac

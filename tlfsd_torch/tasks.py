@@ -903,7 +903,7 @@ def make_hazard_task(
     to the chord. Successful demos bulge away from it (amplitude 5-25 % of ``|AB|``). The box
     (sides 10-30 %, random orientation) sits at chord phase 0.15-0.55 beside the successful demos,
     at a gap of 1.5-6 % of ``|AB|`` from the nearest of them (placed by bisection). Variant a:
-    the failed demos start at ``A + delta d`` (``delta`` 12-30 %) and pass through the box on their
+    the failed demos start at ``A + delta d`` (``delta`` 8-22 %) and pass through the box on their
     way to ``B``; the novel start is within 3 % of their start. Variant b: the failed demos follow
     the successful mean and veer into the box; the novel start is ``A + delta d`` (``delta`` 5-15 %).
     """
@@ -923,7 +923,7 @@ def make_hazard_task(
         d = _perpendicular(rng, n)  # hazard side
         sigma = rng.uniform(0.004, 0.012)
         # Successful demos: bulge away from d (in 3-D, within 35 degrees of -d).
-        amp_s = rng.uniform(0.05, 0.25)
+        amp_s = rng.uniform(0.12, 0.35)
         peak = rng.uniform(0.3, 0.7)
         succ, paths = [], []
         for _ in range(ns):
@@ -936,12 +936,12 @@ def make_hazard_task(
         mean_path = np.mean([p(s_grid) for p in paths], axis=0)
         # The box: random size/orientation, at phase u beside the successful demos, gap g.
         half, R = _random_box(rng, n)
-        u = rng.uniform(0.15, 0.55)
+        u = rng.uniform(0.12, 0.5)
         ext = Box(np.zeros(n), half, R).extent_along(e1)
         if u - ext < 0.06:
             rejected["box_near_start"] += 1
             continue
-        g = rng.uniform(0.015, 0.06)
+        g = rng.uniform(0.01, 0.05)
         m_u = mean_path[int(round(u * (len(s_grid) - 1)))]
 
         def gap(t: float, where: tuple = (m_u, d, half, R, succ)) -> float:
@@ -961,7 +961,7 @@ def make_hazard_task(
         box = Box(m_u + hi * d, half, R)
         # Failed demos and the novel start.
         if var == "a":
-            delta = rng.uniform(0.12, 0.3)
+            delta = rng.uniform(0.08, 0.22)
             df = _rotate_about_e1(d, rng.uniform(-0.3, 0.3)) if n == 3 else d
             fstart = A + delta * df + rng.uniform(-0.04, 0.08) * e1
             start = fstart + rng.normal(0.0, 0.015, n)
