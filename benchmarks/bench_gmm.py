@@ -73,7 +73,7 @@ def main() -> None:
             return [GaussianMixture(k, covariance_type="full", reg_covar=reg, init_params="k-means++",
                                     random_state=0).fit(X) for k in ks]
 
-    runs = {"ours_default": ours, "ours_n_init1": lambda: ours(1), "sklearn": sk}
+    runs = {"ours_default": ours, "ours_n_init8": lambda: ours(8), "sklearn": sk}
     if args.batch8:
         runs.update({"ours_B8": ours_b8, "sklearn_B8": sk_b8})
     times = {k: [] for k in runs}
@@ -84,11 +84,11 @@ def main() -> None:
             f()
             times[name].append(time.perf_counter() - t0)
     ms = {k: 1e3 * min(v) for k, v in times.items()}
-    ll = {k: res[k].mean_log_likelihood().tolist() for k in ("ours_default", "ours_n_init1")}
+    ll = {k: res[k].mean_log_likelihood().tolist() for k in ("ours_default", "ours_n_init8")}
     ll["sklearn"] = [g.score(X) for g in res["sklearn"]]
-    bic = {k: res[k].bic().tolist() for k in ("ours_default", "ours_n_init1")}
+    bic = {k: res[k].bic().tolist() for k in ("ours_default", "ours_n_init8")}
     bic["sklearn"] = [g.bic(X) for g in res["sklearn"]]
-    iters = {k: res[k].n_iter.tolist() for k in ("ours_default", "ours_n_init1")}
+    iters = {k: res[k].n_iter.tolist() for k in ("ours_default", "ours_n_init8")}
     iters["sklearn"] = [g.n_iter_ for g in res["sklearn"]]
 
     print(f"N={len(X)} D={X.shape[1]} K={ks[0]}..{ks[-1]} torch threads={torch.get_num_threads()} "
@@ -98,10 +98,10 @@ def main() -> None:
         print(f"  {k:14s} {v:9.1f} ms   speed-up vs sklearn x{ref / v:5.2f}")
     print("  EM iterations per K:", {k: v for k, v in iters.items()})
     print("\n   K | mean log-likelihood per sample               | BIC")
-    print("     |   default    n_init1    sklearn              |   default    n_init1    sklearn")
+    print("     |   default    n_init8    sklearn              |   default    n_init8    sklearn")
     for i, k in enumerate(ks):
-        print(f"  {k:2d} | {ll['ours_default'][i]:9.4f} {ll['ours_n_init1'][i]:9.4f} {ll['sklearn'][i]:9.4f}"
-              f"              | {bic['ours_default'][i]:9.1f} {bic['ours_n_init1'][i]:9.1f} {bic['sklearn'][i]:9.1f}")
+        print(f"  {k:2d} | {ll['ours_default'][i]:9.4f} {ll['ours_n_init8'][i]:9.4f} {ll['sklearn'][i]:9.4f}"
+              f"              | {bic['ours_default'][i]:9.1f} {bic['ours_n_init8'][i]:9.1f} {bic['sklearn'][i]:9.1f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
@@ -110,7 +110,7 @@ def main() -> None:
         "time_ms_min": ms, "time_ms_all": {k: [1e3 * t for t in v] for k, v in times.items()},
         "mean_log_likelihood": ll, "bic": bic, "n_iter": iters,
         "ll_no_worse_than_sklearn": {k: bool(np.all(np.array(ll[k]) >= np.array(ll["sklearn"]) - 1e-9))
-                                     for k in ("ours_default", "ours_n_init1")},
+                                     for k in ("ours_default", "ours_n_init8")},
     }, indent=2))
     print(f"\nwrote {out}")
 

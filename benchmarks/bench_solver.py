@@ -3,8 +3,9 @@
 Prints a table (case, ours ms, baseline ms, ratio = baseline / ours) and writes
 benchmarks/results/solver.json. Baselines: scipy.linalg.solveh_banded (the block band converted to
 scipy's scalar lower-banded storage, bandwidth (p+1) n - 1), a naive per-time-step torch block
-Cholesky loop, and dense torch.linalg.cholesky for small T. Medians of repeated runs, float64,
-torch's default thread count unless --threads is given.
+Cholesky loop, dense torch.linalg.cholesky for small T, and the previous implementation ("old path":
+the batch-first LAPACK/bmm cyclic reduction, still used for single small chains and blocks > 8).
+Medians of repeated runs, float64, torch's default thread count unless --threads is given.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
+import tlfsd_torch.solver as solver
 from tlfsd_torch.solver import _super_blocks, banded_cholesky
 
 F64 = torch.float64
@@ -89,6 +91,15 @@ def ours(Hb, b):
     return banded_cholesky(Hb).solve(b)
 
 
+def old_path(Hb, b):
+    """The previous implementation (batch-first LAPACK/bmm cyclic reduction), forced."""
+    solver._FORCE_PATH = "lapack"
+    try:
+        return banded_cholesky(Hb).solve(b)
+    finally:
+        solver._FORCE_PATH = None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
@@ -139,6 +150,18 @@ def main() -> None:
     add(f"batch {B} T={T} n={n} p={p} factor+solve", t_ours, "scipy loop x1000", median_ms(
         lambda: [scipy.linalg.solveh_banded(abs_[i], bns[i], lower=True) for i in range(B)],
         reps=max(reps // 3, 3)))
+    add(f"batch {B} T={T} n={n} p={p} factor+solve", t_ours, "old path", median_ms(
+        lambda: old_path(Hb, b), reps=max(reps // 3, 3)))
+
+    # the model's reproduce() hot path: solve() with a cached factor, batch of small problems
+    for Bm, pm, nm in [(16, 1, 2), (112, 1, 3), (112, 2, 3)]:
+        Hm, bm = random_band((Bm,), T, pm, nm), torch.randn(Bm, T, nm, 1, dtype=F64)
+        fm = banded_cholesky(Hm)
+        solver._FORCE_PATH = "lapack"
+        fo = banded_cholesky(Hm)
+        solver._FORCE_PATH = None
+        add(f"  solve only, batch {Bm} T={T} n={nm} p={pm} R=1", median_ms(lambda f=fm, x=bm: f.solve(x), reps=reps),
+            "old path", median_ms(lambda f=fo, x=bm: f.solve(x), reps=reps))
 
     # one factor, 1000 right-hand sides
     R = 1000
@@ -158,6 +181,9 @@ def main() -> None:
         add(f"single T={T} n=3 p=1 factor+solve ({t_ours / T * 1e3:.2f} us/step)", t_ours,
             "scipy solveh_banded",
             median_ms(lambda ab=ab, bn=bn: scipy.linalg.solveh_banded(ab, bn, lower=True), reps=reps))
+        if T == 10000:
+            add(f"single T={T} n=3 p=1 factor+solve", t_ours, "old path",
+                median_ms(lambda Hb=Hb, b=b: old_path(Hb, b), reps=reps))
         if T == 1000:
             add(f"single T={T} n=3 p=1 factor+solve", t_ours, "naive torch loop",
                 median_ms(lambda Hb=Hb, b=b: naive_loop_solve(Hb, b), reps=3))

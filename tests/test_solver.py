@@ -274,3 +274,116 @@ def test_input_errors():
         banded_cholesky(random_band((3,), 4, 1, 2)).solve(torch.zeros(2, 4, 2, dtype=F64))
     with pytest.raises(InputError):
         dense_to_band(torch.zeros(5, 5), 2, 1)
+
+
+# ----------------------------------------------------------------------------------------------
+# The three factorisation paths (LAPACK/bmm cyclic reduction, batch-last cyclic reduction,
+# batch-last sequential sweep) must agree; each is forced through solver._FORCE_PATH.
+# ----------------------------------------------------------------------------------------------
+
+PATHS = ["lapack", "cr", "seq"]
+
+
+@pytest.fixture(params=PATHS)
+def path(request, monkeypatch):
+    import tlfsd_torch.solver as solver
+
+    monkeypatch.setattr(solver, "_FORCE_PATH", request.param)
+    return request.param
+
+
+@pytest.mark.parametrize("T,n,p", [(1, 3, 1), (2, 2, 1), (7, 3, 1), (64, 2, 2), (100, 3, 1), (33, 1, 3), (10, 2, 0)])
+@pytest.mark.parametrize("batch", [(), (4,), (2, 3)])
+def test_paths_match_dense(path, T, n, p, batch):
+    Hb = random_band(batch, T, p, n, seed=T + 10 * n + p)
+    H = band_to_dense(Hb)
+    fac = banded_cholesky(Hb)
+    assert bool(fac.ok.all())
+    B = torch.randn(*batch, T, n, 3, dtype=F64)
+    X = fac.solve(B)
+    Xd = torch.linalg.solve(H, B.reshape(*batch, T * n, 3)).reshape(X.shape)
+    assert rel_err(X, Xd) < 1e-10
+    torch.testing.assert_close(fac.logdet(), torch.linalg.slogdet(H)[1], rtol=1e-10, atol=1e-10)
+    Z = torch.eye(T * n, dtype=F64).reshape(T, n, T * n)
+    Y = fac.solve_sqrt_t(Z, columns=True).reshape(*batch, T * n, T * n)
+    assert rel_err(Y @ Y.mT, torch.linalg.inv(H)) < 1e-9
+    # broadcasting rhs batch against the factor, and one factor with many rhs (folded)
+    if batch == (4,):
+        b = torch.randn(3, 4, T, n, dtype=F64)
+        xd = torch.linalg.solve(H, b.reshape(3, 4, T * n, 1)).reshape(b.shape)
+        assert rel_err(fac.solve(b), xd) < 1e-10
+    if batch == ():
+        b = torch.randn(5, T, n, dtype=F64)
+        xd = torch.linalg.solve(H, b.reshape(5, T * n, 1)).reshape(b.shape)
+        assert rel_err(fac.solve(b), xd) < 1e-10
+
+
+@pytest.mark.parametrize("T,n,p", [(5, 2, 1), (16, 3, 1), (9, 2, 2), (10, 1, 3), (6, 2, 0)])
+def test_paths_ok_exact_on_indefinite(path, T, n, p):
+    Hb = random_band((), T, p, n, seed=7 * T + p, margin=0.0)
+    H = band_to_dense(Hb)
+    lam = torch.linalg.eigvalsh(H)[0].item()
+    eye = torch.eye(T * n, dtype=F64)
+    cs = [lam * (1 - 1e-6), lam * (1 + 1e-6), 0.0, lam * 0.5, lam * 2.0, lam * (1 + 1e-3), lam + 1e6]
+    Hs = torch.stack([H - c * eye for c in cs])
+    Hbs = dense_to_band(Hs, n, p)
+    expected = torch.linalg.eigvalsh(Hs)[:, 0] > 0
+    fac = banded_cholesky(Hbs)
+    assert fac.ok.tolist() == expected.tolist()
+    b = torch.randn(len(cs), T, n, dtype=F64)
+    x = fac.solve(b)
+    assert bool(torch.isnan(x[~expected]).all()) and bool(torch.isfinite(x[expected]).all())
+    xd = torch.linalg.solve(Hs[expected], b[expected].reshape(-1, T * n, 1)).reshape(-1, T, n)
+    assert rel_err(x[expected], xd) < 1e-8
+    assert bool(torch.isnan(fac.logdet()[~expected]).all())
+    assert bool(torch.isfinite(fac.logdet()[expected]).all())
+    with pytest.raises(NotPositiveDefiniteError, match=r"batch element \(1,\)"):
+        banded_cholesky(Hbs, check=True)
+
+
+def test_paths_agree_on_large_batch(monkeypatch):
+    import tlfsd_torch.solver as solver
+
+    Hb = random_band((300,), 20, 1, 3, seed=12)
+    b = torch.randn(300, 20, 3, dtype=F64)
+    out = {}
+    for path in PATHS:
+        monkeypatch.setattr(solver, "_FORCE_PATH", path)
+        fac = banded_cholesky(Hb)
+        out[path] = (fac.solve(b), fac.logdet(), fac.solve_sqrt_t(b))
+    for path in ("cr", "seq"):
+        # solve_sqrt_t depends on the elimination order: "cr" shares the odd-even one with "lapack"
+        k = 3 if path == "cr" else 2
+        for a, ref in zip(out[path][:k], out["lapack"][:k], strict=True):
+            assert rel_err(a, ref) < 1e-12
+    monkeypatch.setattr(solver, "_FORCE_PATH", None)
+    assert solver._choose_path(3, 100, 1000) == "seq"
+    assert solver._choose_path(3, 10000, 1) == "cr"
+    assert solver._choose_path(3, 100, 1) == "lapack"
+    assert solver._choose_path(12, 100, 1000) == "lapack"
+
+
+@pytest.mark.parametrize("T,n,p", [(3, 2, 1), (5, 1, 2), (2, 2, 0)])
+def test_paths_gradcheck(path, T, n, p):
+    # "seq" works in place and falls back to "cr" when Hb needs a gradient
+    Hb = random_band((), T, p, n, seed=11).requires_grad_(True)
+    b = torch.randn(T, n, 2, dtype=F64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda A, y: banded_cholesky(A).solve(y), (Hb, b))
+    assert torch.autograd.gradcheck(lambda A: banded_cholesky(A).logdet(), (Hb,))
+    assert torch.autograd.gradcheck(lambda A, y: banded_cholesky(A).solve_sqrt_t(y), (Hb, b))
+    # gradient with respect to the rhs only, through a factor made without autograd
+    fac = banded_cholesky(Hb.detach())
+    assert torch.autograd.gradcheck(lambda y: fac.solve(y), (b,))
+
+
+def test_paths_gradients_finite_with_failed_elements(path):
+    Hb = random_band((2,), 8, 1, 2, seed=5)
+    H = band_to_dense(Hb)
+    H[1] = H[1] - 1e3 * torch.eye(16, dtype=F64)
+    Hb2 = dense_to_band(H, 2, 1).requires_grad_(True)
+    fac = banded_cholesky(Hb2)
+    assert fac.ok.tolist() == [True, False]
+    x = fac.solve(torch.ones(2, 8, 2, dtype=F64))
+    torch.where(fac.ok[:, None, None], x, 0.0).sum().backward()
+    assert bool(torch.isfinite(Hb2.grad).all())
+    assert bool((Hb2.grad[1] == 0).all())

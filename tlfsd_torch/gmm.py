@@ -39,6 +39,7 @@ __all__ = ["GMMParams", "fit_gmm", "select_n_components", "GMM", "n_free_paramet
 _LOG_2PI = math.log(2.0 * math.pi)
 _KPP_LLOYD = 10  # Lloyd iterations after k-means++ seeding with init="kmeans++"
 _KPP_LLOYD_EXTRA = 0  # ... for the extra initialisations of n_init > 1 (diversity beats polish)
+_SQUAREM_MAX_STEP = 8.0  # largest SQUAREM step length |a| (a = -1 is two plain EM steps)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -344,11 +345,22 @@ def _as_data(X, sample_weight, dtype, device) -> tuple[Tensor, Tensor, bool]:
     return X, w, batched
 
 
-def _standardise(X: Tensor, w: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Weighted per-dimension standardisation.
+def _standardise(X: Tensor, w: Tensor, reference: Tensor | None = None
+                 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Weighted standardisation into the working coordinates of EM.
 
-    Returns ``(Xs, loc, scale, constant)`` with ``X = loc + scale * Xs``. A constant dimension gets
-    the mean variance of the non-constant ones as its scale (its standardised values are 0).
+    Returns ``(Xs, loc, scale, constant, reg_scale)`` with ``X = loc + scale * Xs``; in the working
+    coordinates the regulariser is ``reg_covar * reg_scale * I`` (``reg_scale`` shape (B,)).
+
+    * ``reference`` None: per-dimension weighted standard deviation; a constant dimension gets the
+      mean variance of the non-constant ones as its scale; ``reg_scale = 1``.
+    * ``reference`` (B, D) given: ``scale_d = sqrt(c * reference_d)`` with the one number
+      ``c = mean_d(var_d / reference_d)`` per data set (so the working data has mean variance 1),
+      and ``reg_scale = 1 / c``: the regulariser is ``reg_covar * diag(reference)`` in data units.
+      The working coordinates are then an isotropic rescaling of the data wherever the reference
+      is, so distances in them (Lloyd init, the acceleration's step length) respect rotations.
+
+    Constant dimensions have standardised values exactly 0.
     """
     W = w.sum(-1)
     loc = (w[..., None] * X).sum(1) / W[:, None]  # (B, D)
@@ -356,13 +368,20 @@ def _standardise(X: Tensor, w: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     # "constant" = spread at rounding level of the dimension's own magnitude
     amax = torch.where(w[..., None] > 0, X.abs(), 0).amax(1)
     constant = var <= (64.0 * torch.finfo(X.dtype).eps * amax).square()
-    nonconst = (~constant).to(X.dtype)
-    fill = (var * nonconst).sum(-1) / nonconst.sum(-1).clamp_min(1.0)
-    var = torch.where(constant, fill[:, None], var)
+    if reference is None:
+        nonconst = (~constant).to(X.dtype)
+        fill = (var * nonconst).sum(-1) / nonconst.sum(-1).clamp_min(1.0)
+        var = torch.where(constant, fill[:, None], var)
+        reg_scale = torch.ones_like(W)
+    else:
+        c = (torch.where(constant, 0.0, var) / reference).mean(-1)
+        c = torch.where(c > 0, c, 1.0)
+        var = c[:, None] * reference
+        reg_scale = 1.0 / c
     scale = var.sqrt()
     Xs = (X - loc[:, None]) / scale[:, None]
     Xs = torch.where(constant[:, None, :], 0.0, Xs)  # exactly 0, not rounding noise
-    return Xs, loc, scale, constant
+    return Xs, loc, scale, constant, reg_scale
 
 
 def _count_distinct(X: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
@@ -397,7 +416,7 @@ class _EM:
       ``[weight, mean, vec(cov)]``, so freezing converged mixtures is one ``where``.
     """
 
-    def __init__(self, Xs: Tensor, w: Tensor, active: Tensor, reg: float):
+    def __init__(self, Xs: Tensor, w: Tensor, active: Tensor, reg: Tensor):
         B, N, D = Xs.shape
         self.B, self.N, self.D = B, N, D
         self.G, self.K = active.shape[1:]
@@ -418,8 +437,8 @@ class _EM:
         # x^T P x = sum_{i <= j} c_ij P_ij x_i x_j with c = 1 on the diagonal, 2 off it; times -1/2
         self.quad_coef = torch.where(iu == ju, -0.5, -1.0).to(dt)
         self.eye = torch.eye(D, dtype=dt, device=dev)
-        self.reg_eye = reg * self.eye
-        self.reg_flat = self.reg_eye.reshape(D * D)
+        self.reg_eye = reg[:, None, None] * self.eye  # (B, D, D); reg (B,) in working units
+        self.reg_flat = self.reg_eye.reshape(B, 1, D * D)
         self.const = -0.5 * D * _LOG_2PI
         # log-weight of inactive components: finite (no inf in the GEMM) and far below any density
         self.neg = torch.finfo(dt).min / 8
@@ -486,12 +505,49 @@ class _EM:
         new.active = _take_groups(self.active.reshape(self.B, self.G, self.K), idx).reshape(self.B, new.C)
         return new
 
-    def run(self, theta: Tensor, max_iter: int, tol: float, state=None, check_every: int = 1):
+    def _group_sum(self, v: Tensor) -> Tensor:
+        """(B, C, P) -> (B, G): sum over the components and parameters of every mixture."""
+        return v.reshape(self.B, self.G, -1).sum(-1)
+
+    def _per_component(self, m: Tensor) -> Tensor:
+        """(B, G) -> (B, C, 1), for ``where`` on theta."""
+        return m[..., None].expand(self.B, self.G, self.K).reshape(self.B, self.C, 1)
+
+    def extrapolate(self, th0: Tensor, th1: Tensor, th2: Tensor) -> tuple[Tensor, Tensor]:
+        """SQUAREM (scheme S3) point from three successive EM iterates, per mixture.
+
+        ``theta' = th0 - 2 a r + a^2 v`` with ``r = th1 - th0``, ``v = th2 - 2 th1 + th0`` and
+        ``a = -|r| / |v|`` clamped to ``[-_SQUAREM_MAX_STEP, -1]`` (``a = -1`` gives ``th2``).
+        Returns ``(theta', valid)``: ``valid`` (B, G) is False where theta' is not a mixture
+        (nonpositive weight, covariance not positive definite, not finite); there theta' is th2.
+        """
+        r = th1 - th0
+        v = th2 - th1 - r
+        nr, nv = self._group_sum(r.square()), self._group_sum(v.square())
+        alpha = -(nr / nv.clamp_min(torch.finfo(r.dtype).tiny)).sqrt()
+        alpha = alpha.nan_to_num(-1.0).clamp(-_SQUAREM_MAX_STEP, -1.0)
+        a = self._per_component(alpha)
+        thx = th0 - (2.0 * a) * r + (a * a) * v
+        weights, _, cov = self.unpack(thx)
+        _, info = torch.linalg.cholesky_ex(_masked_cov(cov, self.active))
+        bad = (info > 0) | (self.active & ~(weights > 0)) | ~torch.isfinite(thx).all(-1)
+        valid = ~bad.reshape(self.B, self.G, self.K).any(-1)
+        return torch.where(self._per_component(valid), thx, th2), valid
+
+    def run(self, theta: Tensor, max_iter: int, tol: float, state=None, accelerate: bool = True):
         """Up to ``max_iter`` EM iterations; ``state`` (done, converged, n_iter, prev) continues a run.
+
+        With ``accelerate``, iterations go in SQUAREM cycles of three M-steps (two EM steps, an
+        extrapolation along them, one stabilising EM step from the extrapolated point), with a
+        monotonicity safeguard per mixture: if the extrapolated point has a lower log-likelihood
+        than the first EM step (or is no valid mixture), the cycle ends at the second EM step
+        instead. Convergence is always judged between an iterate and its EM image: a mixture is
+        done once one EM step changes its per-sample log-likelihood by less than ``tol``; it then
+        keeps that EM image, as plain EM does. Fewer than three iterations left: plain EM steps.
 
         Returns ``(theta, ll, state)`` with ``ll`` (B, G) the log-likelihood at the final theta.
         """
-        B, G, K = self.B, self.G, self.K
+        B, G = self.B, self.G
         dev = theta.device
         if state is None:
             done = torch.zeros(B, G, dtype=torch.bool, device=dev)
@@ -499,20 +555,47 @@ class _EM:
                      torch.full((B, G), -math.inf, dtype=theta.dtype, device=dev))
         done, converged, n_iter, prev = (v.clone() for v in state)
         Winv = 1.0 / self.W[:, None]
-        for it in range(max_iter):
-            resp, ll = self.e_step(theta)
-            mean_ll = ll * Winv
-            conv_now = (mean_ll - prev).abs() < tol
-            prev = mean_ll
-            theta_new = self.m_step(resp, theta)
-            # mixtures that converged earlier keep their parameters: batching does not change results
+        it = 0
+        while it < max_iter:
             live = ~done
-            upd = live[..., None].expand(B, G, K).reshape(B, G * K, 1)
-            theta = torch.where(upd, theta_new, theta)
-            n_iter += live
+            if accelerate and max_iter - it >= 3:
+                resp, ll = self.e_step(theta)
+                m0 = ll * Winv
+                c0 = (m0 - prev).abs() < tol
+                th1 = self.m_step(resp, theta)
+                resp, ll = self.e_step(th1)
+                m1 = ll * Winv
+                c1 = ~c0 & ((m1 - m0).abs() < tol)
+                th2 = self.m_step(resp, th1)
+                thx, _ = self.extrapolate(theta, th1, th2)
+                resp, ll = self.e_step(thx)
+                mx = ll * Winv
+                th3 = self.m_step(resp, thx)
+                ok = mx >= m1  # also where thx is th2 (invalid extrapolation): then a plain step
+                go = ~c0 & ~c1
+                nxt = torch.where(self._per_component(ok), th3, th2)
+                nxt = torch.where(self._per_component(c1), th2, nxt)
+                nxt = torch.where(self._per_component(c0), th1, nxt)
+                theta = torch.where(self._per_component(live), nxt, theta)
+                new_prev = torch.where(c0, m0, torch.where(c1 | ~ok, m1, mx))
+                prev = torch.where(live, new_prev, prev)
+                step = torch.where(c0, 1, torch.where(go, 3, 2))
+                n_iter += live * step
+                conv_now = c0 | c1
+                it += 3
+            else:
+                resp, ll = self.e_step(theta)
+                mean_ll = ll * Winv
+                conv_now = (mean_ll - prev).abs() < tol
+                prev = torch.where(live, mean_ll, prev)
+                theta_new = self.m_step(resp, theta)
+                # mixtures that converged earlier keep their parameters: batching does not change results
+                theta = torch.where(self._per_component(live), theta_new, theta)
+                n_iter += live
+                it += 1
             converged |= live & conv_now
             done |= conv_now
-            if (it + 1) % check_every == 0 and bool(done.all()):  # the one host sync per check
+            if bool(done.all()):  # the one host sync per step / cycle
                 break
         _, ll = self.e_step(theta)
         return theta, ll, (done, converged, n_iter, prev)
@@ -561,7 +644,6 @@ def _kmeanspp_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, generator: torc
     dev, dt = Xs.device, Xs.dtype
     kact = torch.arange(K, device=dev) < k_eff[..., None]  # (B, G, K)
     wg = w[:, None, :].expand(B, G, N).reshape(B * G, N)
-    sq = Xs.square().sum(-1)  # (B, N)
     centers = torch.zeros(B, G, K, D, dtype=dt, device=dev)
     d2 = torch.full((B * G, N), math.inf, dtype=dt, device=dev)
     rows = torch.arange(B, device=dev)[:, None].expand(B, G).reshape(-1)
@@ -572,6 +654,17 @@ def _kmeanspp_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, generator: torc
         c = Xs[rows, idx]  # (B * G, D)
         centers[:, :, k] = c.reshape(B, G, D)
         d2 = torch.minimum(d2, (Xs[rows] - c[:, None, :]).square().sum(-1))
+    return _lloyd(Xs, w, centers, kact, n_lloyd)
+
+
+def _lloyd(Xs: Tensor, w: Tensor, centers: Tensor, kact: Tensor, n_lloyd: int) -> Tensor:
+    """Hard responsibilities (B, N, G, K) after ``n_lloyd`` weighted Lloyd steps from ``centers``.
+
+    ``centers`` (B, G, K, D), ``kact`` (B, G, K) the centres that take part. Euclidean distances
+    in ``Xs``; exact ties share the point; a centre left without weight keeps its place.
+    """
+    dt = Xs.dtype
+    sq = Xs.square().sum(-1)  # (B, N)
     for _ in range(n_lloyd + 1):
         dist = sq[:, :, None, None] - 2 * torch.einsum("bnd,bgkd->bngk", Xs, centers) \
             + centers.square().sum(-1)[:, None]
@@ -583,6 +676,22 @@ def _kmeanspp_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, generator: torc
         newc = torch.einsum("bngk,bnd->bgkd", Rw, Xs) / nk.clamp_min(1e-300)[..., None]
         centers = torch.where((nk > 0)[..., None], newc, centers)
     return R
+
+
+def _refined_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int,
+                           time_scale: float = 1.0) -> Tensor:
+    """Time bins refined by ``n_lloyd`` Lloyd steps in the working coordinates (B, N, G, K).
+
+    Column 0 is multiplied by ``time_scale`` for the distances. Deterministic; with a reference
+    that is isotropic in the spatial dimensions the metric is rotation-invariant there.
+    """
+    R0 = _time_bin_resp(Xs, w, k_eff, K)
+    Xm = torch.cat([Xs[..., :1] * time_scale, Xs[..., 1:]], dim=-1) if time_scale != 1.0 else Xs
+    Rw = R0 * w[:, :, None, None]
+    nk = Rw.sum(1)  # (B, G, K)
+    centers = torch.einsum("bngk,bnd->bgkd", Rw, Xm) / nk.clamp_min(1e-300)[..., None]
+    kact = (torch.arange(K, device=Xs.device) < k_eff[..., None]) & (nk > 0)
+    return _lloyd(Xm, w, centers, kact, n_lloyd)
 
 
 def _parse_ks(n_components) -> list[int]:

@@ -259,6 +259,7 @@ class TLFSD(nn.Module):
         self.encodings_ = encs[: len(groups)]
         self.failed_encoding_ = encs[len(groups)] if F.shape[0] else None
         self._hazard_points()
+        self._mode_size = torch.tensor([len(e.members) for e in self.encodings_], dtype=self.dtype, device=self.device)
         if self.encodings_:
             e = self.encodings_[0]
             r = S - e.mean
@@ -327,6 +328,9 @@ class TLFSD(nn.Module):
         d = torch.cdist(fp, sp).min(1).values
         keep = d > 0.5 * d.max()
         self.hazard_ = fp[keep] if keep.any() else fp
+        if self.hazard_.shape[0] > 32:  # a spatial subsample is enough for the mode score
+            self.hazard_ = self.hazard_[torch.linspace(0, self.hazard_.shape[0] - 1, 32).round().long()]
+        self._cap = float(torch.cdist(self.hazard_, sp).amin(1).median())
 
     def _check_fitted(self) -> None:
         if not self._fitted:
@@ -513,6 +517,12 @@ class TLFSD(nn.Module):
             Z = factor.solve(self._rhs(H, h, vals))  # (C, G, T, n, 1 + k n)
             extra["basis0"] = Z[..., 0]
             extra["basisK"] = Z[..., 1:] - Z[..., :1]
+            if self.budget == "tube" and self.encodings_:
+                # whitened by the tube metric (P = L L^T): maha_t = |L_t^T (x_t - m_t)|^2 = |w0 + W c|^2
+                e = self.encodings_[0]
+                Lt = torch.linalg.cholesky(e.precision).transpose(-1, -2)  # (T, n, n)
+                extra["white0"] = (Lt @ (extra["basis0"] - e.mean)[..., None])[..., 0]
+                extra["whiteK"] = Lt @ extra["basisK"]
         plan = _Plan(A=A, a=a, F=F, f=f, eta_critical=eta_c, etas=etas, factor=factor, extra=extra)
         if cacheable:
             self._plans[key] = plan
@@ -561,19 +571,12 @@ class TLFSD(nn.Module):
             gsel = torch.zeros(R, dtype=torch.long, device=self.device)
         else:
             B0, BK = plan.extra["basis0"], plan.extra["basisK"]  # (C, G, T, n), (C, G, T, n, k n)
-            cv = cons.value.reshape(R, -1)
+            cv = cons.value.reshape(R, -1)  # (R, k n)
             # 1. the mode: each candidate's success-only solution (eta = 0), farthest from the hazard
-            X0 = B0[:, 0, None] + torch.einsum("ctij,rj->crti", BK[:, 0], cv)  # (C, R, T, n)
-            cidx = self._select_mode(X0)
+            cidx = self._select_mode(B0[:, 0], BK[:, 0], cv)
             # 2. the failure weight within that mode: the divergence budget over the eta grid
-            Xout = X0.new_empty(R, T, n)
-            gsel = torch.zeros(R, dtype=torch.long, device=self.device)
-            for c in torch.unique(cidx).tolist():
-                rows = (cidx == c).nonzero()[:, 0]
-                Xg = B0[c, :, None] + torch.einsum("gtij,rj->grti", BK[c], cv[rows])  # (G, Rc, T, n)
-                g = self._budget_choice(plan, Xg, c)  # (Rc,)
-                Xout[rows] = Xg[g, torch.arange(rows.numel(), device=self.device)]
-                gsel[rows] = g
+            gsel = self._budget_choice(plan, cidx, cv)
+            Xout = self._affine(B0, BK, cidx, gsel, cv)
         eta_used = plan.etas[cidx, gsel]
         eta_crit = plan.eta_critical[cidx]
         if not torch.isfinite(Xout).all():
@@ -613,58 +616,95 @@ class TLFSD(nn.Module):
         s = self.t_[None, :, None]
         return first[:, None] * (1 - s) + last[:, None] * s
 
-    def _budget_choice(self, plan: _Plan, X: Tensor, c: int) -> Tensor:
-        """Index into candidate ``c``'s eta grid for each problem; ``X (G, R, T, n)`` -> ``(R,)``.
+    def _budget_choice(self, plan: _Plan, cidx: Tensor, cv: Tensor) -> Tensor:
+        """Index into each problem's eta grid, ``(R,)``, for modes ``cidx (R,)`` and values ``cv (R, k n)``.
 
-        ``budget="tube"`` (default): the largest ``eta`` (before the first violation) whose
-        solution keeps every point inside the demonstrated tube, i.e. its squared Mahalanobis
-        distance under the whole successful set's GMR at most ``divergence_budget`` times the
-        largest one of any successful demo, or at most what the success-only solution (``eta =
-        0``) already has where a displaced start puts it outside. ``budget="trust"``: the trust
-        region ``(X - X0)^T A (X - X0) <= divergence_budget * T`` in the successful + elastic
-        metric ``A``. Both grow with ``eta`` along the path, so this is a 1-D root find on the grid.
+        ``budget="tube"`` (default): the largest ``eta`` whose solution keeps every point inside
+        the demonstrated tube: its squared Mahalanobis distance under the whole successful set's
+        GMR at most ``divergence_budget`` times the largest one of any successful demo, or at
+        most what the success-only solution (``eta = 0``) already has where a displaced start
+        puts it outside. ``budget="trust"``: the trust region ``(X - X0)^T A (X - X0) <=
+        divergence_budget * T`` in the successful + elastic metric ``A``. Both grow with ``eta``
+        along the solution path, so this is a 1-D root find: bisection on the grid.
         """
-        G, R, T, n = X.shape
+        G = plan.etas.shape[1]
+        R = cv.shape[0]
+        ar = torch.arange(R, device=cv.device)
         if G == 1:
-            return torch.zeros(R, dtype=torch.long, device=X.device)
+            return torch.zeros(R, dtype=torch.long, device=cv.device)
+        x = plan.extra
+        T = self.n_points
+
+        def affine(B0: Tensor, BK: Tensor, g: Tensor) -> Tensor:
+            return self._affine(B0, BK, cidx, g, cv)
+
+        g0 = torch.zeros(R, dtype=torch.long, device=cv.device)
         if self.budget == "tube":
-            e = self.encodings_[0]
-            r = X - e.mean
-            maha = torch.einsum("grti,tij,grtj->grt", r, e.precision, r)  # (G, R, T)
-            allowed = maha[:1].clamp(min=self._tube2 * self.divergence_budget)
-            ok = (maha <= allowed * (1 + 1e-9)).all(-1)  # (G, R)
+            maha0 = (affine(x["white0"], x["whiteK"], g0) ** 2).sum(-1)  # (R, T)
+            allowed = maha0.clamp(min=self._tube2 * self.divergence_budget) * (1 + 1e-9)
+
+            def ok(g: Tensor) -> Tensor:
+                return ((affine(x["white0"], x["whiteK"], g) ** 2).sum(-1) <= allowed).all(-1)
         else:
-            d = (X - X[:1]).permute(1, 0, 2, 3)  # (R, G, T, n)
-            Ad = band_matvec(plan.A[c], d.reshape(R * G, T, n)).reshape(R, G, T, n)
-            ok = ((d * Ad).sum(dim=(2, 3)) <= self.divergence_budget * T).T  # (G, R)
-        ok = torch.cumprod(ok.to(torch.int64), dim=0).bool()  # stop at the first violation
-        gi = torch.arange(G, device=X.device)[:, None].expand(G, R)
-        return torch.where(ok, gi, torch.zeros_like(gi)).amax(0)
+            X0 = affine(x["basis0"], x["basisK"], g0)
 
-    def _select_mode(self, Xc: Tensor) -> Tensor:
-        """Among candidate modes ``(C, R, T, n)``, the one that keeps farthest from the hazard.
+            def ok(g: Tensor) -> Tensor:
+                d = affine(x["basis0"], x["basisK"], g) - X0
+                Ad = band_matvec(plan.A[cidx], d)
+                return (d * Ad).sum(dim=(1, 2)) <= self.divergence_budget * T
 
-        The hazard is the part of the failed demos far from every successful demo. Score: the
-        mean over time of the distance to the nearest hazard point, clipped at the hazard's own
-        spread (so only closeness counts). Ties (within 5%) go to the larger mode.
+        lo = torch.zeros(R, dtype=torch.long, device=cv.device)  # always within budget (eta = 0)
+        hi = torch.full((R,), G - 1, dtype=torch.long, device=cv.device)
+        while bool((hi > lo).any()):
+            mid = (lo + hi + 1) // 2
+            good = ok(mid)
+            lo = torch.where(good, mid, lo)
+            hi = torch.where(good, hi, mid - 1)
+        del ar
+        return lo
+
+    @staticmethod
+    def _affine(B0: Tensor, BK: Tensor, cidx: Tensor, g: Tensor, cv: Tensor) -> Tensor:
+        """``B0[c, g] + BK[c, g] @ cv`` per problem, ``(R, T, n)``, one matrix product per distinct (c, g)."""
+        C, G, T, n, kn = BK.shape
+        R = cv.shape[0]
+        key = cidx * G + g
+        uniq = torch.unique(key)
+        if uniq.numel() == 1:
+            k = int(uniq)
+            return B0[k // G, k % G] + (BK[k // G, k % G].reshape(T * n, kn) @ cv.T).T.reshape(R, T, n)
+        out = B0.new_empty(R, T, n)
+        for k in uniq.tolist():
+            rows = (key == k).nonzero()[:, 0]
+            out[rows] = B0[k // G, k % G] + (BK[k // G, k % G].reshape(T * n, kn) @ cv[rows].T).T.reshape(-1, T, n)
+        return out
+
+    def _select_mode(self, B0: Tensor, BK: Tensor, cv: Tensor) -> Tensor:
+        """Among candidate modes, the one whose success-only solution keeps farthest from the hazard.
+
+        ``B0 (C, T, n)``, ``BK (C, T, n, k n)``: each candidate's affine solution at ``eta = 0``;
+        ``cv (R, k n)`` constraint values. The hazard is the part of the failed demos far from
+        every successful demo. Score: the mean over (a subsample of) time of the distance to the
+        nearest hazard point, clipped at the hazard's own spread (only closeness counts). Ties
+        within 5% go to the larger mode. Returns ``(R,)``.
         """
-        C, R = Xc.shape[:2]
+        C = B0.shape[0]
+        R = cv.shape[0]
         if C == 1 or self.hazard_ is None:
-            return torch.zeros(R, dtype=torch.long, device=Xc.device)
-        hz = self.hazard_
-        d = torch.cdist(Xc.reshape(C * R, -1, self.n_dims_), hz[None].expand(C * R, *hz.shape)).amin(-1)
-        d = d.reshape(C, R, -1)
-        cap = self._hazard_cap()
-        score = d.clamp(max=cap).mean(-1)  # (C, R)
-        size = torch.tensor([len(e.members) for e in self.encodings_], dtype=Xc.dtype, device=Xc.device)
+            return torch.zeros(R, dtype=torch.long, device=cv.device)
+        T, n, kn = BK.shape[1], BK.shape[2], BK.shape[3]
+        step = max(1, T // 25)  # the score needs the shape, not every point
+        B0s, BKs = B0[:, ::step].reshape(C, -1, 1), BK[:, ::step].reshape(C, -1, kn)
+        Ts = B0s.shape[1] // n
+        X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3)  # (C, Ts, R, n)
+        hz = self.hazard_  # (H, n)
+        d2 = (X ** 2).sum(-1, keepdim=True) - 2 * X @ hz.T + (hz ** 2).sum(-1)  # (C, Ts, R, H)
+        d = d2.amin(-1).clamp(min=0).sqrt()  # (C, Ts, R)
+        score = d.clamp(max=self._cap).mean(1)  # (C, R)
         best = score.amax(0, keepdim=True)
         near = score >= 0.95 * best
-        pref = torch.where(near, size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))
+        pref = torch.where(near, self._mode_size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))
         return pref.argmax(0)
-
-    def _hazard_cap(self) -> float:
-        sp = self.successful_.reshape(-1, self.n_dims_)
-        return float(torch.cdist(self.hazard_, sp).amin(1).median())
 
     def objective(self, X: Any, constraints: dict | None = None, *, eta: float | None = None,
                   mode: int | None = None) -> Tensor:

@@ -27,6 +27,23 @@ pivot block is a diagonal block of a Schur complement of ``H``: ``H`` is positiv
 only if the Cholesky factorisation of every pivot block succeeds. :attr:`BandedCholesky.ok` is
 therefore an exact positive-definiteness test (up to rounding at the boundary).
 
+Paths
+-----
+Super-blocks of size ``m <= 8`` in large enough numbers take a "batch-last" path (blocks stored as
+``(m, m, blocks, problems)``, the ``m x m`` algebra unrolled into elementwise ops on long vectors):
+cyclic reduction ("cr") or, for many more problems than super-blocks, a sequential block Cholesky
+sweep vectorised over the problems ("seq", no autograd through ``Hb``: falls back to "cr" when
+``Hb`` needs a gradient). Otherwise the LAPACK/bmm cyclic reduction ("lapack") runs. All three
+give the same ``ok``, solutions and log-determinants (tested); see :func:`_choose_path`.
+
+Status of the optimisation (2 loaded cores, same-process ratios, threads=1 / default=2):
+batch 1000 x T=100 n=3 factor+solve 52 / 33 ms ("seq"; old path 171 / 97 ms, scipy loop 31 / 32 ms);
+T=10000 7.2 / 6.3 ms ("cr"; old 13.7 / 9.2); cached solve, batch 112 T=100 n=3 p=1 R=1 1.22 / 1.25 ms
+(old 1.83 / 1.42). Not yet reached: single T=100 factor+solve (~1.3 ms, "lapack" still fastest there)
+and a sub-millisecond cached solve for batches of ~100 (both are bound by per-op overhead: about
+16 torch calls per level; fusing the neighbour/interleave steps and the "seq" solve's allocations are
+the next steps).
+
 Not positive definite elements
 -------------------------------
 Where a batch element is not positive definite its failing pivot blocks are replaced by the
@@ -284,6 +301,7 @@ def _super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor, T
 # Everything is out of place, so autograd works through both as well.
 
 _BL_MAX_M = 8  # super-blocks up to this size take the batch-last path (LAPACK/bmm above it)
+_BL_MIN_BLOCKS = 2048  # below this many super-blocks in all (e.g. one T=100 chain) LAPACK/bmm is faster
 _BL_SEQ_MIN_BATCH = 256  # the sequential sweep needs at least this many problems ...
 _BL_SEQ_BATCH_PER_BLOCK = 2  # ... and at least this many per super-block
 _BL_LOOP_MIN = 1 << 16  # products whose broadcast intermediate would exceed this accumulate term by term
@@ -413,27 +431,53 @@ def _bl_cr_factor(D: Tensor, P: Tensor, m: int, pad_once: bool) -> tuple[_BLFact
     return fac, ok, logdet, N0
 
 
-def _bl_seq_factor(D: Tensor, P: Tensor, m: int) -> tuple[_BLFactor, Tensor, Tensor]:
-    """Sequential block Cholesky of batch-last ``D`` (m, m, N, B), ``P = -L`` (m, m, N+1, B)."""
+def _bl_seq_factor(D: Tensor, Lraw: Tensor, m: int) -> tuple[_BLFactor, Tensor, Tensor]:
+    """Sequential block Cholesky (no autograd: in place) of batch-last ``D`` (m, m, N, B).
+
+    ``Lraw`` (m, m, N-1, B) holds ``H[i+1, i]``. One work array ``[S_i | I | H[i, i+1]]`` per
+    super-block is eliminated in place into ``[C_i^T | C_i^{-1} | W_i = C_i^{-1} H[i, i+1]]``, and
+    ``S_{i+1} = D_{i+1} - W_i^T W_i``.
+    """
     N, B = D.shape[2], D.shape[3]
-    eye = _bl_eye(m, D, B)
-    Cis, Wns, rss, goods = [], [], [], []
-    G = None
+    Z = D.new_empty(m, 3 * m, N, B)
+    Z[:, :m] = D
+    Z[:, m : 2 * m] = torch.eye(m, dtype=D.dtype, device=D.device)[:, :, None, None]
+    Z[:, 2 * m :, : N - 1] = Lraw.transpose(0, 1)
+    Z[:, 2 * m :, N - 1] = 0.0
+    good = torch.empty(N, m, B, dtype=torch.bool, device=D.device)
+    one = D.new_ones(())
     for i in range(N):
-        S = D[:, :, i] if G is None else D[:, :, i] - G
-        last = i + 1 == N
-        Z = torch.cat([S, eye] if last else [S, eye, P[:, :, i + 1].transpose(0, 1)], dim=1)
-        E, rs, good = _bl_eliminate(Z, m)
-        Cis.append(E[:, :m])
-        if not last:
-            Wn = E[:, m:]
-            Wns.append(Wn)
-            G = _bl_mat(Wn.transpose(0, 1), Wn)
-        rss.append(rs)
-        goods.append(good)
-    ok = torch.stack(goods).flatten(0, 1).all(0)
-    logdet = -2.0 * torch.stack(rss).log().sum((0, 1))
-    return _BLFactor("seq", Cis, Wns, [False] * N), ok, logdet
+        Zi = Z[:, :, i]
+        for j in range(m):
+            piv = Zi[j, j]
+            gj = torch.gt(piv, 0, out=good[i, j])
+            rs = torch.where(gj, piv, one).rsqrt_()  # a failed pivot is replaced by one (values stay finite)
+            row = Zi[j, j:]
+            row.mul_(rs)
+            if j + 1 < m:
+                Zi[j + 1 :, j + 1 :].addcmul_(Zi[j + 1 :, j : j + 1] * rs, row[1:].unsqueeze(0), value=-1.0)
+        if i + 1 < N:
+            W = Zi[:, 2 * m :]
+            Z[:, :m, i + 1] -= _bl_mat(W.transpose(0, 1), W)  # S_{i+1} = D_{i+1} - W_i^T W_i
+    ok = good.flatten(0, 1).all(0)
+    logdet = 2.0 * torch.diagonal(Z[:, :m], dim1=0, dim2=1).log().sum((0, -1))
+    return _BLFactor("seq", [Z[:, m : 2 * m]], [Z[:, 2 * m :]], []), ok, logdet
+
+
+def _bl_super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor, Tensor]:
+    """Batch-last block-tridiagonal form of ``Hb`` (B, T, p+1, n, n), diagonal symmetrised.
+
+    Returns ``D`` (m, m, N, B) contiguous and ``Lraw`` (m, m, N-1, B), ``Lraw[:, :, i] = H[i+1, i]``.
+    """
+    B = Hb.shape[0]
+    if p <= 1:
+        Hl = Hb.permute(3, 4, 2, 1, 0).contiguous()  # (n, n, p+1, T, B): one transposing copy
+        d = Hl[:, :, 0]
+        D = (d + d.transpose(0, 1)).mul_(0.5)
+        Lraw = Hl[:, :, 1, 1:] if p == 1 else D.new_zeros(n, n, N - 1, B)
+        return D, Lraw
+    D, L = _super_blocks(_sym_diag(Hb), T, p, n, N)
+    return D.permute(2, 3, 1, 0).contiguous(), L[:, 1:N].permute(2, 3, 1, 0)
 
 
 def _bl_interleave(xe: Tensor, xo: Tensor, padded: bool) -> Tensor:
@@ -456,18 +500,20 @@ def _bl_solve(f: _BLFactor, X: Tensor) -> Tensor:
     """``H^{-1} X`` for batch-last ``X`` (m, N, B, R)."""
     m = X.shape[0]
     if f.kind == "seq":
+        Ci, W = f.Ci[0], f.Wn[0]
+        Cit, Wt = Ci.transpose(0, 1), W.transpose(0, 1)
         N = X.shape[1]
         ys = []
         y = None
         for i in range(N):
-            r = X[:, i] if y is None else X[:, i] + _bl_vec(f.Wn[i - 1].transpose(0, 1), y)
-            y = _bl_vec(f.Ci[i], r)
+            r = X[:, i] if y is None else X[:, i] - _bl_vec(Wt[:, :, i - 1], y)
+            y = _bl_vec(Ci[:, :, i], r)
             ys.append(y)
         xs = [None] * N
         x = None
         for i in reversed(range(N)):
-            r = ys[i] if x is None else ys[i] + _bl_vec(f.Wn[i], x)
-            x = _bl_vec(f.Ci[i].transpose(0, 1), r)
+            r = ys[i] if x is None else ys[i] - _bl_vec(W[:, :, i], x)
+            x = _bl_vec(Cit[:, :, i], r)
             xs[i] = x
         return torch.stack(xs, dim=1)
     saved = []
@@ -489,12 +535,13 @@ def _bl_solve_sqrt_t(f: _BLFactor, X: Tensor) -> Tensor:
     """``U^{-1} X`` with ``H = U^T U`` (see :meth:`BandedCholesky.solve_sqrt_t`), batch-last."""
     m = X.shape[0]
     if f.kind == "seq":
+        W, Cit = f.Wn[0], f.Ci[0].transpose(0, 1)
         N = X.shape[1]
         xs = [None] * N
         x = None
         for i in reversed(range(N)):
-            r = X[:, i] if x is None else X[:, i] + _bl_vec(f.Wn[i], x)
-            x = _bl_vec(f.Ci[i].transpose(0, 1), r)
+            r = X[:, i] if x is None else X[:, i] - _bl_vec(W[:, :, i], x)
+            x = _bl_vec(Cit[:, :, i], r)
             xs[i] = x
         return torch.stack(xs, dim=1)
     parts = []
@@ -780,7 +827,7 @@ def _chol_pivots(De: Tensor, Bc: Tensor | None = None) -> tuple[Tensor, Tensor, 
 
 def _choose_path(m: int, N: int, B: int) -> str:
     """Which factorisation to run for ``B`` chains of ``N`` super-blocks of size ``m``."""
-    if m > _BL_MAX_M:
+    if m > _BL_MAX_M or B * N < _BL_MIN_BLOCKS:
         return "lapack"
     if B >= _BL_SEQ_MIN_BATCH and B >= _BL_SEQ_BATCH_PER_BLOCK * N:
         return "seq"
@@ -813,20 +860,23 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
     """
     T, p, n = _check_band(Hb)
     batch_shape = Hb.shape[:-4]
-    Hb = _sym_diag(Hb).reshape(-1, T, p + 1, n, n)
+    Hb = Hb.reshape(-1, T, p + 1, n, n)
     Bsz = Hb.shape[0]
     m = max(p, 1) * n
     N = -(-T // p) if p else T
-    D, L = _super_blocks(Hb, T, p, n, N)
+    needs_grad = torch.is_grad_enabled() and Hb.requires_grad
     path = _FORCE_PATH or _choose_path(m, N, Bsz)
+    if path == "seq" and needs_grad:
+        path = "cr"  # the sequential sweep works in place
     if path != "lapack":
-        # batch-last: (m, m, N, B) and the negated couplings P = -L (m, m, N+1, B)
-        Dl = D.permute(2, 3, 1, 0).contiguous()
-        Pl = -L.permute(2, 3, 1, 0)
+        Dl, Lraw = _bl_super_blocks(Hb, T, p, n, N)
         if path == "seq":
-            bl, ok, logdet = _bl_seq_factor(Dl, Pl, m)
+            with torch.no_grad():
+                bl, ok, logdet = _bl_seq_factor(Dl, Lraw, m)
             N0 = N
         else:
+            z = Lraw.new_zeros(m, m, 1, Bsz)
+            Pl = torch.cat([z, Lraw, z], dim=2).neg_()  # negated couplings, zero at both ends
             bl, ok, logdet, N0 = _bl_cr_factor(Dl, Pl, m, Bsz * N < _PAD_ONCE_MAX)
         all_ok = bool(ok.all())
         fac = BandedCholesky(
@@ -837,6 +887,8 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
             first = int(torch.nonzero(~ok)[0, 0])
             raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
         return fac
+    Hb = _sym_diag(Hb)
+    D, L = _super_blocks(Hb, T, p, n, N)
     if Bsz * N < _PAD_ONCE_MAX:
         target = 1
         while target < N:
