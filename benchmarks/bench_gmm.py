@@ -39,6 +39,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--threads", type=int, default=0, help="torch intra-op threads (0: torch default)")
     ap.add_argument("--batch8", action="store_true", help="also time B=8 data sets (the model's call)")
+    ap.add_argument("--seeds", type=int, default=4, help="data seeds of the per-K log-likelihood table")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "gmm.json"))
     args = ap.parse_args()
     if args.threads:
@@ -102,13 +103,25 @@ def main() -> None:
     for i, k in enumerate(ks):
         print(f"  {k:2d} | {ll['ours_default'][i]:9.4f} {ll['ours_n_init8'][i]:9.4f} {ll['sklearn'][i]:9.4f}"
               f"              | {bic['ours_default'][i]:9.1f} {bic['ours_n_init8'][i]:9.1f} {bic['sklearn'][i]:9.1f}")
+    # per-K log-likelihood of the defaults vs sklearn on several data sets like the one above
+    seed_ll = {}
+    print("\n  mean log-likelihood per sample, default minus sklearn k-means++, per K")
+    for s in range(args.seeds):
+        Xs_ = make_data(seed=s)
+        o = fit_gmm(torch.tensor(Xs_), ks, reg_covar=reg).mean_log_likelihood().numpy()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            g = np.array([GaussianMixture(k, covariance_type="full", reg_covar=reg, init_params="k-means++",
+                                          random_state=0).fit(Xs_).score(Xs_) for k in ks])
+        seed_ll[s] = {"ours_default": o.tolist(), "sklearn": g.tolist()}
+        print(f"  seed {s}: " + " ".join(f"{d:+.4f}" for d in o - g))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "setup": {"N": len(X), "D": X.shape[1], "ks": ks, "reg_covar": reg, "repeats": args.repeats,
                   "torch_threads": torch.get_num_threads(), "torch": torch.__version__},
         "time_ms_min": ms, "time_ms_all": {k: [1e3 * t for t in v] for k, v in times.items()},
-        "mean_log_likelihood": ll, "bic": bic, "n_iter": iters,
+        "mean_log_likelihood": ll, "bic": bic, "n_iter": iters, "mean_log_likelihood_by_seed": seed_ll,
         "ll_no_worse_than_sklearn": {k: bool(np.all(np.array(ll[k]) >= np.array(ll["sklearn"]) - 1e-9))
                                      for k in ("ours_default", "ours_n_init8")},
     }, indent=2))

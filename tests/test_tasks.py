@@ -119,7 +119,8 @@ def test_hazard_one_side():
         a, b = task.successful[0][0], task.successful[0][-1]
         e = (b - a) / np.linalg.norm(b - a)
         nrm = np.array([-e[1], e[0]])
-        sides = [np.sign(np.mean((D - c) @ nrm)) for D in task.successful]
+        # the side on which each demo passes: at its point nearest to the box centre
+        sides = [np.sign((D[np.argmin(np.linalg.norm(D - c, axis=1))] - c) @ nrm) for D in task.successful]
         assert len(set(sides)) == 1
 
 

@@ -16,7 +16,11 @@ Conventions
   standard deviation), where ``reg_covar * I`` is added to each covariance. In the original units
   this is ``reg_covar * var_d`` on dimension ``d``; a constant dimension gets
   ``reg_covar * (mean variance of the non-constant dimensions)``. The fit is therefore
-  equivariant to scaling and shifting each dimension.
+  equivariant to scaling and shifting each dimension. With ``reg_reference`` the regulariser is
+  ``reg_covar * diag(reg_reference)`` in data units instead (e.g. isotropic in the spatial
+  dimensions, which makes the fit equivariant to rotations of those).
+* EM is accelerated by SQUAREM (Varadhan & Roland 2008) with a monotonicity safeguard, and the
+  default initialisation ``"auto"`` runs several deterministic starts side by side.
 """
 
 from __future__ import annotations
@@ -39,7 +43,9 @@ __all__ = ["GMMParams", "fit_gmm", "select_n_components", "GMM", "n_free_paramet
 _LOG_2PI = math.log(2.0 * math.pi)
 _KPP_LLOYD = 10  # Lloyd iterations after k-means++ seeding with init="kmeans++"
 _KPP_LLOYD_EXTRA = 0  # ... for the extra initialisations of n_init > 1 (diversity beats polish)
-_SQUAREM_MAX_STEP = 8.0  # largest SQUAREM step length |a| (a = -1 is two plain EM steps)
+_SQUAREM_MAX_STEP = 8.0
+# deterministic starts of init="auto": (Lloyd steps, time weight of the Lloyd metric) from time bins
+_AUTO_STARTS = ((0, 1.0), (3, -1.0), (3, 0.5))  # largest SQUAREM step length |a| (a = -1 is two plain EM steps)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -694,6 +700,52 @@ def _refined_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd
     return _lloyd(Xm, w, centers, kact, n_lloyd)
 
 
+def _split_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0) -> Tensor:
+    """``K - 1`` time bins (optionally Lloyd-refined), then the bin with the largest weighted
+    residual variance of ``x`` given ``t`` split in two along its principal residual axis.
+
+    Finds mixtures where two components share a time span (demonstrations that part ways), which
+    time bins alone never start from. Deterministic; (B, N, G, K) hard responsibilities; a
+    candidate ``K = 1`` keeps its single bin.
+    """
+    B, N, D = Xs.shape
+    G = k_eff.shape[1]
+    km1 = (k_eff - 1).clamp_min(1)
+    R = _refined_time_bin_resp(Xs, w, km1, K, n_lloyd) if n_lloyd else _time_bin_resp(Xs, w, km1, K)
+    if D < 2:
+        return R
+    Rw = R * w[:, :, None, None]
+    nk = Rw.sum(1)  # (B, G, K)
+    mu = torch.einsum("bngk,bnd->bgkd", Rw, Xs) / nk.clamp_min(1e-300)[..., None]
+    S = torch.einsum("bngk,bnd,bne->bgkde", Rw, Xs, Xs) / nk.clamp_min(1e-300)[..., None, None] \
+        - mu[..., :, None] * mu[..., None, :]
+    # residual covariance of x given t (column 0), its leading eigenpair
+    stt = S[..., 0, 0].clamp_min(1e-300)
+    Sr = S[..., 1:, 1:] - S[..., 1:, :1] * S[..., :1, 1:] / stt[..., None, None]
+    eye = torch.eye(D - 1, dtype=Sr.dtype, device=Sr.device)
+    Sr = torch.where((nk > 0)[..., None, None] & torch.isfinite(Sr).all(-1).all(-1)[..., None, None], Sr, eye)
+    ev, V = torch.linalg.eigh(Sr.double())  # float64 even for float32 data: small, and robust
+    ev, V = ev.to(Sr.dtype), V.to(Sr.dtype)
+    score = torch.where(nk > 0, nk * ev[..., -1], -math.inf)
+    score = torch.where(torch.arange(K, device=Xs.device) < km1[..., None], score, -math.inf)
+    j = score.argmax(-1)  # (B, G) the bin to split
+    take = lambda v: torch.take_along_dim(v, j.reshape(B, G, *([1] * (v.dim() - 2))), dim=2).squeeze(2)
+    v = take(V[..., -1])  # (B, G, D-1)
+    m, sxt, st = take(mu), take(S[..., 1:, 0]), take(stt)
+    # residual of x given t within the bin, projected on v; sign picks the side
+    dt = Xs[:, :, None, :1] - m[:, None, :, :1]  # (B, N, G, 1)
+    res = Xs[:, :, None, 1:] - m[:, None, :, 1:] - dt * (sxt / st[..., None])[:, None]
+    proj = (res * v[:, None]).sum(-1)  # (B, N, G)
+    in_j = (R.argmax(-1) == j[:, None]) & (R.amax(-1) > 0)
+    # the lighter side becomes the new component: independent of the eigenvector's sign
+    wj = torch.where(in_j, w[:, :, None], 0.0)
+    w_pos, w_neg = (wj * (proj > 0)).sum(1), (wj * (proj < 0)).sum(1)  # (B, G)
+    side = torch.where((w_pos <= w_neg)[:, None], proj > 0, proj < 0)
+    new = in_j & side & (k_eff > 1)[:, None]
+    last = (km1[..., None] == torch.arange(K, device=Xs.device)).to(Xs.dtype)  # (B, G, K)
+    return torch.where(new[..., None], last[:, None], R)
+
+
 def _parse_ks(n_components) -> list[int]:
     if isinstance(n_components, (int, np.integer)) and not isinstance(n_components, bool):
         ks = [int(n_components)]
@@ -714,10 +766,12 @@ def fit_gmm(
     reg_covar: float = 1e-6,
     max_iter: int = 300,
     tol: float = 1e-4,
-    init: Literal["time_bins", "kmeans++"] | GMMParams = "time_bins",
+    init: Literal["auto", "time_bins", "kmeans++"] | GMMParams = "auto",
     n_init: int = 1,
     random_state: int | None = 0,
     prune_after: int | None = 10,
+    reg_reference=None,
+    accelerate: bool = True,
     dtype: torch.dtype | None = torch.float64,
     device=None,
     clamp_components: bool = True,
@@ -740,13 +794,25 @@ def fit_gmm(
         Relative covariance regularisation: ``reg_covar * var_d`` is added to the ``d``-th diagonal
         entry of every covariance (``var_d`` the weighted variance of dimension ``d``; a constant
         dimension uses the mean variance of the others). Scale-equivariant by construction.
+    reg_reference : array-like, shape (D,) or (B, D), optional
+        Positive per-dimension reference variances in data units: the regulariser becomes
+        ``reg_covar * diag(reg_reference)``. EM then works in coordinates scaled by
+        ``sqrt(c * reg_reference)`` (``c`` one number per data set), so a reference that is
+        isotropic in some dimensions makes the whole fit (initialisation, acceleration, result)
+        equivariant to rotations of those dimensions, e.g. ``[var_t, s2, s2, s2]``.
     max_iter : int
         Maximum EM iterations; 0 only evaluates the initialisation.
     tol : float
         Convergence threshold on the change of the per-sample log-likelihood (nats / sample, a
         quantity independent of the data units). The default 1e-4 is 10x stricter than
         scikit-learn's 1e-3.
-    init : "time_bins" or GMMParams
+    init : "auto", "time_bins", "kmeans++" or GMMParams
+        ``"auto"`` (default): deterministic; the starts of ``_AUTO_STARTS`` side by side in the
+        same batched EM: time bins; ``K - 1`` time bins refined by 3 Lloyd steps, with the bin of
+        largest residual variance of ``x`` given ``t`` split along its principal residual axis
+        (two components sharing a time span); time bins refined by 3 Lloyd steps with time
+        weighted 0.5 (Euclidean distances in the working coordinates). After ``prune_after``
+        iterations only the best start per (data set, candidate) goes on.
         ``"time_bins"``: deterministic; split column 0 into ``K`` bins of equal weight (weighted
         quantiles, ties kept together), hard responsibilities by bin, one M-step.
         ``"kmeans++"``: weighted k-means++ seeding and Lloyd iterations (seeded by
@@ -760,9 +826,13 @@ def fit_gmm(
         diverse starts). Note that the seeds are drawn for the whole batch at once, so with
         ``n_init > 1`` a batched fit is not bit-equal to separate fits.
     prune_after : int or None
-        With ``n_init > 2``: all initialisations run this many EM iterations, then only the first
-        and the best of the others (by log-likelihood at that point) go on. The result is never
-        worse than ``n_init=1``. ``None``: no pruning.
+        With several initialisations: all run this many EM iterations, then only the best
+        deterministic one and the best of the random ones (by log-likelihood at that point) go
+        on. The result is never worse than ``n_init=1``. ``None``: no pruning.
+    accelerate : bool
+        SQUAREM acceleration (cycles of 3 M-steps: two EM steps, an extrapolation, a stabilising
+        EM step; back to the second EM step where the extrapolation lowers the likelihood).
+        ``False``: plain EM. Convergence is judged on plain EM steps either way.
     random_state : int or None
         Seed of the k-means++ initialisations (a private ``torch.Generator``; results are
         reproducible for a fixed seed). ``None`` draws a fresh seed.
@@ -808,14 +878,26 @@ def fit_gmm(
     B, N, D = X.shape
     if bool((w.sum(-1) <= 0).any()):
         raise TooFewPointsError("a data set has all sample weights zero")
+    ref = None
+    if reg_reference is not None:
+        ref = torch.as_tensor(reg_reference, dtype=X.dtype, device=X.device)
+        if ref.dim() == 1:
+            ref = ref.unsqueeze(0)
+        if ref.dim() != 2 or ref.shape[-1] != D or ref.shape[0] not in (1, B):
+            raise InputError(f"reg_reference must have shape ({D},) or ({B}, {D}), got {tuple(ref.shape)}")
+        if not bool((torch.isfinite(ref) & (ref > 0)).all()):
+            raise InputError("reg_reference must be finite and positive")
+        ref = ref.expand(B, D)
     n_rows, n_first = _count_distinct(X, w)
     if bool((n_rows < 2).any()):
         raise TooFewPointsError("each data set needs at least 2 distinct samples of nonzero weight; got "
                                 f"{n_rows.tolist()}")
-    Xs, loc, scale, _ = _standardise(X, w)
+    Xs, loc, scale, _, reg_scale = _standardise(X, w, ref)
+    reg = reg_covar * reg_scale  # (B,), in working units
     sc = scale[:, None, :]
     outer = sc[..., :, None] * sc[..., None, :]  # (B, 1, D, D)
 
+    n_det, n_rand = 1, 0  # deterministic initialisations first, then random ones
     if isinstance(init, GMMParams):
         if init.batch_size not in (1, B) or init.dim != D:
             raise InputError(f"init has batch {init.batch_size} and dimension {init.dim}; the data "
@@ -827,13 +909,13 @@ def fit_gmm(
         expand = lambda v: v.expand(B, *v.shape[1:])
         n_cand = 1
         active = expand(ini.active)[:, None, :].clone()  # (B, 1, K)
-        em = _EM(Xs, w, active, reg_covar)
+        em = _EM(Xs, w, active, reg)
         means = (expand(ini.means) - loc[:, None, :]) / sc
         cov = _masked_cov(expand(ini.covariances) / outer, em.active)
         weights = torch.where(em.active, expand(ini.weights), 0.0)
         weights = weights / weights.sum(-1, keepdim=True)
         theta = em.pack(weights, means, cov)
-    elif init in ("time_bins", "kmeans++"):
+    elif init in ("auto", "time_bins", "kmeans++"):
         if n_components is None:
             raise InputError("n_components is required unless init is a GMMParams")
         if int(n_init) != n_init or n_init < 1:
@@ -850,53 +932,64 @@ def fit_gmm(
                 raise InputError(msg + "; ask for fewer components")
             warnings.warn(msg + "; clamped", UserWarning, stacklevel=2)
         k_eff = torch.minimum(k_req, k_sup[:, None])  # (B, n_cand)
-        k_all = k_eff.repeat(1, n_init)  # groups g = init * n_cand + candidate
-        active = torch.arange(K, device=X.device) < k_all[..., None]  # (B, G, K)
-        em = _EM(Xs, w, active, reg_covar)
-        # fallback for empty bins (and placeholder for padding): the global standardised Gaussian
-        gcov = (Xs * w[..., None]).mT @ Xs / em.W[:, None, None] + em.reg_eye
-        gcov = gcov[:, None].expand(B, em.C, D, D)
-        gmean = torch.zeros(B, em.C, D, dtype=X.dtype, device=X.device)
         parts = []
-        n_kpp = n_init - 1 if init == "time_bins" else n_init
-        if init == "time_bins":
+        if init == "auto":
+            for n_lloyd, t_scale in _AUTO_STARTS:
+                if t_scale < 0:
+                    parts.append(_split_time_bin_resp(Xs, w, k_eff, K, n_lloyd))
+                else:
+                    parts.append(_time_bin_resp(Xs, w, k_eff, K) if n_lloyd == 0 else
+                                 _refined_time_bin_resp(Xs, w, k_eff, K, n_lloyd, t_scale))
+        elif init == "time_bins":
             parts.append(_time_bin_resp(Xs, w, k_eff, K))
+        n_det = max(len(parts), 1)
+        n_kpp = n_init - 1 if parts else n_init
+        n_rand = n_kpp - (0 if parts else 1)
         if n_kpp:
             gen = torch.Generator(device=X.device)
             gen.manual_seed(int(random_state) if random_state is not None else int(torch.seed()))
             n_lloyd = _KPP_LLOYD if init == "kmeans++" else _KPP_LLOYD_EXTRA
             parts.append(_kmeanspp_resp(Xs, w, k_eff.repeat(1, n_kpp), K, gen, n_lloyd=n_lloyd))
+        n_all = n_det + n_rand
+        k_all = k_eff.repeat(1, n_all)  # groups g = init * n_cand + candidate
+        active = torch.arange(K, device=X.device) < k_all[..., None]  # (B, G, K)
+        em = _EM(Xs, w, active, reg)
+        # fallback for empty bins (and placeholder for padding): the global standardised Gaussian
+        gcov = (Xs * w[..., None]).mT @ Xs / em.W[:, None, None] + em.reg_eye
+        gcov = gcov[:, None].expand(B, em.C, D, D)
+        gmean = torch.zeros(B, em.C, D, dtype=X.dtype, device=X.device)
         R = torch.cat(parts, dim=2).reshape(B, N, em.C)
         R = torch.where(em.active[:, None, :], R, 0.0)
         theta = em.m_step(R, em.pack(gmean[..., 0], gmean, gcov))
     else:
-        raise InputError(f"init must be 'time_bins' or a GMMParams, got {init!r}")
+        raise InputError(f"init must be 'auto', 'time_bins', 'kmeans++' or a GMMParams, got {init!r}")
 
     max_iter = int(max_iter)
-    n_in = em.G // n_cand
     P = theta.shape[-1]
+    cand = torch.arange(n_cand, device=X.device).expand(B, n_cand)
 
     def keep_groups(em, theta, state, idx):  # idx (B, G'): the mixtures that go on
         theta = _take_groups(theta.reshape(B, em.G, K, P), idx).reshape(B, idx.shape[1] * K, P)
         return em.subset(idx), theta, tuple(_take_groups(v, idx) for v in state)
 
-    if n_in > 2 and prune_after is not None and prune_after < max_iter:
-        # all initialisations run prune_after iterations; then the first (the deterministic one)
-        # and the best of the others go on, so more initialisations never do worse than one
-        theta, ll, state = em.run(theta, int(prune_after), tol)
-        best = 1 + ll.reshape(B, n_in, n_cand)[:, 1:].argmax(1)  # (B, n_cand), first on ties
-        cand = torch.arange(n_cand, device=X.device).expand(B, n_cand)
-        idx = torch.cat([cand, best * n_cand + cand], dim=1)  # groups g = init * n_cand + candidate
-        em, theta, state = keep_groups(em, theta, state, idx)
-        n_in = 2
-        theta, ll, state = em.run(theta, max_iter - int(prune_after), tol, state)
-    else:
-        theta, ll, state = em.run(theta, max_iter, tol)
-    if n_in > 1:  # keep the best initialisation of every (data set, candidate)
-        best = ll.reshape(B, n_in, n_cand).argmax(1)  # (B, n_cand), first on ties
-        cand = torch.arange(n_cand, device=X.device).expand(B, n_cand)
-        em, theta, state = keep_groups(em, theta, state, best * n_cand + cand)
-        ll = _take_groups(ll, best * n_cand + cand)
+    def best_of(ll, lo, n):  # (B, n_cand) group index of the best of initialisations lo..lo+n-1
+        best = lo + ll.reshape(B, -1, n_cand)[:, lo:lo + n].argmax(1)  # first on ties
+        return best * n_cand + cand
+
+    state = None
+    if (n_det > 1 or n_rand > 1) and prune_after is not None and prune_after < max_iter:
+        # all initialisations run prune_after iterations; then the best deterministic one and the
+        # best of the random ones go on, so random initialisations never do worse than none
+        theta, ll, state = em.run(theta, int(prune_after), tol, accelerate=accelerate)
+        idx = [best_of(ll, 0, n_det)] + ([best_of(ll, n_det, n_rand)] if n_rand else [])
+        em, theta, state = keep_groups(em, theta, state, torch.cat(idx, dim=1))
+        n_det, n_rand = 1, min(n_rand, 1)
+        max_iter -= int(prune_after)
+    theta, ll, state = em.run(theta, max_iter, tol, state, accelerate=accelerate)
+    if n_det + n_rand > 1:  # keep the best initialisation of every (data set, candidate)
+        best = best_of(ll, 0, n_det + n_rand)
+        em, theta, state = keep_groups(em, theta, state, best)
+        ll = _take_groups(ll, best)
     _, converged, n_iter, _ = state
     weights, means, cov = em.unpack(theta)
     active = em.active

@@ -130,9 +130,13 @@ class TLFSD(nn.Module):
         Upper bound on the failure weight (the paper uses 1). ``None``: no bound but ``eta*``.
     failure_strength : float in [0, 1), optional
         Use ``eta = failure_strength * eta*`` (capped at ``eta``) instead of the divergence budget.
+    budget : {"trust", "tube"}
+        How the default ``eta`` is chosen (see :meth:`_budget_choice`): ``"trust"``, the
+        reproduction may move at most ``divergence_budget * T`` away from the successful-only one
+        in the successful + elastic metric (a trust region); ``"tube"``, no point may leave the
+        Mahalanobis tube that contains every successful demo.
     divergence_budget : float
-        Budget of the default ``eta`` choice: the reproduction may move ``budget * T`` (squared
-        successful-metric units) away from the successful-only one.
+        Size of that budget (``T``-independent: both sides grow with ``T``).
     strict : bool
         Paper mode: use ``eta`` (default 1) as given, no modes, and raise
         :class:`~tlfsd_torch.errors.IndefiniteObjectiveError` naming ``eta*`` when the objective
@@ -162,8 +166,8 @@ class TLFSD(nn.Module):
         lam: float | None = None,
         eta: float | None = None,
         failure_strength: float | None = None,
-        divergence_budget: float = 1.0,
-        budget: Literal["tube", "trust"] = "tube",
+        divergence_budget: float = 0.5,
+        budget: Literal["trust", "tube"] = "trust",
         strict: bool = False,
         constraint_mode: ConstraintMode = "exact",
         penalty: float = 1e6,
@@ -295,15 +299,23 @@ class TLFSD(nn.Module):
             # as _POINTS_PER_DEMO samples whatever T is, which makes BIC's choice of K independent
             # of the resolution (uniform weights do not change the EM solution itself).
             W[i, :N] = _POINTS_PER_DEMO / T
+        # Regularise isotropically in space (one variance for all spatial coordinates, per set), so
+        # that rotating the demonstrations rotates the encoding exactly.
+        Wn = W / W.sum(-1, keepdim=True)
+        mu = (Wn[..., None] * X).sum(1, keepdim=True)
+        var = (Wn[..., None] * (X - mu) ** 2).sum(1)  # (S, 1 + n)
+        ref = torch.cat([var[:, :1], var[:, 1:].mean(-1, keepdim=True).expand(-1, n)], -1)
+        ref = ref.clamp_min(torch.finfo(self.dtype).tiny)
         if self.n_components == "bic":
             Ks = list(range(self.k_range[0], self.k_range[1] + 1))
             with warnings.catch_warnings():
                 # small sets support fewer components than the sweep's top; clamping them is intended
                 warnings.filterwarnings("ignore", message="n_components .* exceeds")
-                params = fit_gmm(X, Ks, sample_weight=W, reg_covar=self.reg_covar)
+                params = fit_gmm(X, Ks, sample_weight=W, reg_covar=self.reg_covar, reg_reference=ref)
             params = select_n_components(params, "bic", n_candidates=len(Ks))
         else:
-            params = fit_gmm(X, int(self.n_components), sample_weight=W, reg_covar=self.reg_covar)
+            params = fit_gmm(X, int(self.n_components), sample_weight=W, reg_covar=self.reg_covar,
+                             reg_reference=ref)
         mean, cov = gmr_fn(params, self.t_, in_dims=1, covariance=self.covariance)
         cov = 0.5 * (cov + cov.transpose(-1, -2))
         prec = torch.linalg.inv(cov)

@@ -936,7 +936,7 @@ def make_hazard_task(
         mean_path = np.mean([p(s_grid) for p in paths], axis=0)
         # The box: random size/orientation, at phase u beside the successful demos, gap g.
         half, R = _random_box(rng, n)
-        u = rng.uniform(0.12, 0.5)
+        u = rng.uniform(0.15, 0.55)
         ext = Box(np.zeros(n), half, R).extent_along(e1)
         if u - ext < 0.06:
             rejected["box_near_start"] += 1
