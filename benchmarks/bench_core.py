@@ -54,30 +54,30 @@ def random_spd_band(B: int, T: int, n: int, seed: int = 0) -> torch.Tensor:
     return Hb
 
 
-def scipy_loop(Hb: torch.Tensor, b: torch.Tensor) -> np.ndarray:
-    """Baseline: scipy.linalg.solveh_banded (LAPACK pbsv) per problem, scalar band storage."""
+def scipy_banded(Hb: torch.Tensor) -> list[np.ndarray]:
+    """Convert block bands to scipy's upper scalar band storage (done once, outside the timing)."""
+    B, T, p1, n, _ = Hb.shape
+    u = p1 * n - 1  # scalar bandwidth
+    N = T * n
+    Hd = None
+    out = []
+    from tlfsd_torch.solver import band_to_dense
+
+    for k in range(B):
+        Hd = band_to_dense(Hb[k]).numpy()
+        ab = np.zeros((u + 1, N))
+        for d in range(u + 1):  # ab[u - d, j] = H[j - d, j]
+            ab[u - d, d:] = np.diagonal(Hd, offset=d)
+        out.append(ab)
+    return out
+
+
+def scipy_loop(abs_: list[np.ndarray], b: torch.Tensor) -> np.ndarray:
+    """Baseline: scipy.linalg.solveh_banded (LAPACK pbsv) called once per problem."""
     from scipy.linalg import solveh_banded
 
-    B, T, p1, n, _ = Hb.shape
-    Hn = Hb.numpy()
-    bn = b.numpy()
-    u = p1 * n - 1  # scalar bandwidth
-    out = np.empty_like(bn)
-    N = T * n
-    for k in range(B):
-        ab = np.zeros((u + 1, N))
-        # upper storage: ab[u + i - j, j] = H[i, j] for i <= j
-        for j in range(p1):
-            blk = Hn[k, j:, j]  # H[t, t - j] blocks, t >= j
-            for a in range(n):
-                for c in range(n):
-                    rows = (np.arange(j, T) - j) * n + c  # column block t-j, col c -> H[t-j, t]^T
-                    cols = np.arange(j, T) * n + a
-                    d = rows - cols
-                    ok = d <= 0
-                    ab[u + d[ok], cols[ok]] = blk[ok, a, c]
-        out[k] = solveh_banded(ab, bn[k].reshape(-1)).reshape(T, n)
-    return out
+    bn = b.numpy().reshape(b.shape[0], -1)
+    return np.stack([solveh_banded(ab, bk) for ab, bk in zip(abs_, bn, strict=True)]).reshape(b.shape)
 
 
 def naive_loop(Hb: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -150,9 +150,10 @@ def main() -> None:
     b = torch.randn(1000, 100, 3, dtype=torch.float64)
     ours = timeit(lambda: banded_cholesky(Hb).solve(b), R)
     x = banded_cholesky(Hb).solve(b)
-    ref = scipy_loop(Hb[:5], b[:5])
+    abs_ = scipy_banded(Hb)
+    ref = scipy_loop(abs_[:5], b[:5])
     assert np.allclose(x[:5].numpy(), ref, rtol=1e-8, atol=1e-10), "solver disagrees with scipy"
-    add("1000 independent problems T=100 n=3", ours, timeit(lambda: scipy_loop(Hb, b), 3, warmup=1),
+    add("1000 independent problems T=100 n=3", ours, timeit(lambda: scipy_loop(abs_, b), 5, warmup=1),
         "scipy solveh_banded loop", target=60.0)
     add("  (same, naive per-step torch loop)", ours, timeit(lambda: naive_loop(Hb, b), 3, warmup=1),
         "naive torch loop")

@@ -340,8 +340,8 @@ class TLFSD(nn.Module):
         d = torch.cdist(fp, sp).min(1).values
         keep = d > 0.5 * d.max()
         self.hazard_ = fp[keep] if keep.any() else fp
-        if self.hazard_.shape[0] > 32:  # a spatial subsample is enough for the mode score
-            self.hazard_ = self.hazard_[torch.linspace(0, self.hazard_.shape[0] - 1, 32).round().long()]
+        if self.hazard_.shape[0] > 24:  # a spatial subsample is enough for the mode score
+            self.hazard_ = self.hazard_[torch.linspace(0, self.hazard_.shape[0] - 1, 24).round().long()]
         self._cap = float(torch.cdist(self.hazard_, sp).amin(1).median())
 
     def _check_fitted(self) -> None:
@@ -529,6 +529,15 @@ class TLFSD(nn.Module):
             Z = factor.solve(self._rhs(H, h, vals))  # (C, G, T, n, 1 + k n)
             extra["basis0"] = Z[..., 0]
             extra["basisK"] = Z[..., 1:] - Z[..., :1]
+            if self.budget == "trust" and self.encodings_:
+                # D(c) = (X - X0)^T A (X - X0) with X - X0 = U + V c is a quadratic in the values:
+                # a + 2 b^T c + c^T M c, so the trust region costs nothing per reproduction.
+                U = extra["basis0"] - extra["basis0"][:, :1]
+                V = extra["basisK"] - extra["basisK"][:, :1]
+                W = torch.cat([U[..., None], V], -1)  # (C, G, T, n, 1 + k n)
+                AW = band_matvec(A[:, None], W)
+                Q = torch.einsum("cgtia,cgtib->cgab", W, AW)  # (C, G, 1 + k n, 1 + k n)
+                extra["trust"] = 0.5 * (Q + Q.transpose(-1, -2))
             if self.budget == "tube" and self.encodings_:
                 # whitened by the tube metric (P = L L^T): maha_t = |L_t^T (x_t - m_t)|^2 = |w0 + W c|^2
                 e = self.encodings_[0]
@@ -658,12 +667,11 @@ class TLFSD(nn.Module):
             def ok(g: Tensor) -> Tensor:
                 return ((affine(x["white0"], x["whiteK"], g) ** 2).sum(-1) <= allowed).all(-1)
         else:
-            X0 = affine(x["basis0"], x["basisK"], g0)
+            c1 = torch.cat([torch.ones_like(cv[:, :1]), cv], -1)  # (R, 1 + k n)
 
             def ok(g: Tensor) -> Tensor:
-                d = affine(x["basis0"], x["basisK"], g) - X0
-                Ad = band_matvec(plan.A[cidx], d)
-                return (d * Ad).sum(dim=(1, 2)) <= self.divergence_budget * T
+                D = torch.einsum("ra,rab,rb->r", c1, x["trust"][cidx, g], c1)
+                return D <= self.divergence_budget * T
 
         lo = torch.zeros(R, dtype=torch.long, device=cv.device)  # always within budget (eta = 0)
         hi = torch.full((R,), G - 1, dtype=torch.long, device=cv.device)
@@ -705,13 +713,13 @@ class TLFSD(nn.Module):
         if C == 1 or self.hazard_ is None:
             return torch.zeros(R, dtype=torch.long, device=cv.device)
         T, n, kn = BK.shape[1], BK.shape[2], BK.shape[3]
-        step = max(1, T // 25)  # the score needs the shape, not every point
+        step = max(1, T // 20)  # the score needs the shape, not every point
         B0s, BKs = B0[:, ::step].reshape(C, -1, 1), BK[:, ::step].reshape(C, -1, kn)
         Ts = B0s.shape[1] // n
-        X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3)  # (C, Ts, R, n)
+        X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3).reshape(-1, n)  # (C Ts R, n)
         hz = self.hazard_  # (H, n)
-        d2 = (X ** 2).sum(-1, keepdim=True) - 2 * X @ hz.T + (hz ** 2).sum(-1)  # (C, Ts, R, H)
-        d = d2.amin(-1).clamp(min=0).sqrt()  # (C, Ts, R)
+        d2 = torch.addmm((hz * hz).sum(-1)[None], X, hz.T, alpha=-2.0)  # |x|^2 - 2 x.h + |h|^2, less |x|^2
+        d = (d2.amin(-1) + (X * X).sum(-1)).clamp(min=0).sqrt().reshape(C, Ts, R)
         score = d.clamp(max=self._cap).mean(1)  # (C, R)
         best = score.amax(0, keepdim=True)
         near = score >= 0.95 * best
