@@ -85,11 +85,12 @@ def naive_loop(Hb: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     T = Hb.shape[-4]
     Ls, Cs = [], []
     y = []
-    prevL = prevC = None
+    prevL = None
     for t in range(T):
         D = Hb[..., t, 0, :, :]
         if t > 0:
-            C = torch.linalg.solve_triangular(prevL, Hb[..., t, 1, :, :].transpose(-1, -2), upper=False).transpose(-1, -2)
+            C = torch.linalg.solve_triangular(prevL, Hb[..., t, 1, :, :].transpose(-1, -2), upper=False)
+            C = C.transpose(-1, -2)
             D = D - C @ C.transpose(-1, -2)
         else:
             C = None
@@ -98,7 +99,7 @@ def naive_loop(Hb: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         Cs.append(C)
         rhs = b[..., t, :, None] - (C @ y[-1] if t > 0 else 0)
         y.append(torch.linalg.solve_triangular(L, rhs, upper=False))
-        prevL, prevC = L, C
+        prevL = L
     x = [None] * T
     for t in reversed(range(T)):
         r = y[t] - (Cs[t + 1].transpose(-1, -2) @ x[t + 1] if t + 1 < T else 0)
@@ -129,8 +130,8 @@ def main() -> None:
     mtask = make_task("multimodal", seed=3, n=3)
     mm = TLFSD(n_points=100).fit(mtask.successful, mtask.failed)
     mm.reproduce(mtask.constraints)
-    add(f"reproduce, T=100 n=3, multimodal ({len(mm.encodings_)} modes)", timeit(lambda: mm.reproduce(mtask.constraints), R),
-        target=2.0)
+    add(f"reproduce, T=100 n=3, multimodal ({len(mm.encodings_)} modes)",
+        timeit(lambda: mm.reproduce(mtask.constraints), R), target=2.0)
     fixed = TLFSD(n_points=100, failure_strength=0.5).fit(task.successful, task.failed)
     fixed.reproduce(cons)
     add("reproduce, T=100 n=3, failure_strength=0.5", timeit(lambda: fixed.reproduce(cons), R), target=2.0)

@@ -164,7 +164,7 @@ def test_translation_scale_rotation_equivariance(seed):
     th = 0.7
     Rm = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
     for s, shift in ((1000.0, np.zeros(2)), (1e-3, np.array([5.0, -3.0])), (1.0, np.array([100.0, 7.0]))):
-        f = lambda Z: s * Z @ Rm.T + shift
+        f = lambda Z, s=s, shift=shift: s * Z @ Rm.T + shift
         Y = TLFSD(n_points=40).fit([f(d) for d in succ], [f(d) for d in fail]).reproduce(
             {k: f(v) for k, v in cons.items()}).numpy()
         np.testing.assert_allclose(Y, f(X), rtol=1e-6, atol=1e-6 * s * np.abs(X).max())

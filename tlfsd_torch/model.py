@@ -342,7 +342,6 @@ class TLFSD(nn.Module):
         self.hazard_ = fp[keep] if keep.any() else fp
         if self.hazard_.shape[0] > 24:  # a spatial subsample is enough for the mode score
             self.hazard_ = self.hazard_[torch.linspace(0, self.hazard_.shape[0] - 1, 24).round().long()]
-        self._cap = float(torch.cdist(self.hazard_, sp).amin(1).median())
 
     def _check_fitted(self) -> None:
         if not self._fitted:
@@ -447,7 +446,7 @@ class TLFSD(nn.Module):
         value the factorisation succeeds, so ``eta*`` is certified from below. ``inf`` where the
         failed term vanishes.
         """
-        C, n = A.shape[0], self.n_dims_
+        n = self.n_dims_
         Ae = self._matrix(A, cons)
         Fe = zero_pinned(F, cons.index) if self.constraint_mode == "exact" else F
         # eta* <= 1 / lambda_max(A_tt^{-1} F_tt) for every t (a Rayleigh quotient on one block)
@@ -515,7 +514,8 @@ class TLFSD(nn.Module):
                 eta=float(self.eta), eta_critical=ec,
             )
         if not bool(factor.ok.all()):  # cannot happen below eta*, but never hand out an unbounded solve
-            raise IndefiniteObjectiveError("internal: a failure weight below eta* did not factor", eta_critical=float(eta_c.min()))
+            raise IndefiniteObjectiveError("internal: a failure weight below eta* did not factor",
+                                           eta_critical=float(eta_c.min()))
         extra = {"lams": lams, "w": w, "H": H}
         if ref_line is None:
             # The solution is affine in the constraint values: X(c) = X(0) + sum_j (X(e_j) - X(0)) c_j.
@@ -577,7 +577,8 @@ class TLFSD(nn.Module):
         ref_line = None
         if not self.encodings_:
             if cons.index.numel() == 0:
-                raise ConstraintError("a model fitted on failed demos only needs at least one constraint (e.g. {0: start, -1: goal})")
+                raise ConstraintError("a model fitted on failed demos only needs at least one constraint, "
+                                      "e.g. {0: start, -1: goal}")
             ref_line = self._reference_line(cons)
         plan = self._plan(cons, ref_line)
         C, G = plan.etas.shape
@@ -704,9 +705,9 @@ class TLFSD(nn.Module):
 
         ``B0 (C, T, n)``, ``BK (C, T, n, k n)``: each candidate's affine solution at ``eta = 0``;
         ``cv (R, k n)`` constraint values. The hazard is the part of the failed demos far from
-        every successful demo. Score: the mean over (a subsample of) time of the distance to the
-        nearest hazard point, clipped at the hazard's own spread (only closeness counts). Ties
-        within 5% go to the larger mode. Returns ``(R,)``.
+        every successful demo. Score: the 10% quantile over (a subsample of) time of the distance
+        to the nearest hazard point, so that the closest approaches count. Ties within 5% go to
+        the larger mode (more demos, better statistics). Returns ``(R,)``.
         """
         C = B0.shape[0]
         R = cv.shape[0]
@@ -720,7 +721,8 @@ class TLFSD(nn.Module):
         hz = self.hazard_  # (H, n)
         d2 = torch.addmm((hz * hz).sum(-1)[None], X, hz.T, alpha=-2.0)  # |x|^2 - 2 x.h + |h|^2, less |x|^2
         d = (d2.amin(-1) + (X * X).sum(-1)).clamp(min=0).sqrt().reshape(C, Ts, R)
-        score = d.clamp(max=self._cap).mean(1)  # (C, R)
+        # the closest approaches matter, not the average: the 10% quantile of the distances
+        score = d.quantile(0.1, dim=1)  # (C, R)
         best = score.amax(0, keepdim=True)
         near = score >= 0.95 * best
         pref = torch.where(near, self._mode_size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))

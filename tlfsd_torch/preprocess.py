@@ -130,7 +130,8 @@ def as_demo_set(
             )
         items = list(arr.unbind(0))
     elif isinstance(demos, Sequence) and not isinstance(demos, str | bytes):
-        items = [_to_tensor(d, dtype=dtype, device=device, what=f"{name} demonstration {i}") for i, d in enumerate(demos)]
+        items = [_to_tensor(d, dtype=dtype, device=device, what=f"{name} demonstration {i}")
+                 for i, d in enumerate(demos)]
     else:
         raise InputError(f"{name} demonstrations must be None, a sequence of (T_i, n) arrays or an (M, T, n) array")
     out = []
@@ -140,7 +141,8 @@ def as_demo_set(
         if d.ndim != 2:
             raise InputError(f"{name} demonstration {i} has shape {tuple(d.shape)}; expected (T_i, n)")
         if d.shape[0] < 2:
-            raise TooFewPointsError(f"{name} demonstration {i} has {d.shape[0]} point(s); a demonstration needs at least 2")
+            raise TooFewPointsError(
+                f"{name} demonstration {i} has {d.shape[0]} point(s); a demonstration needs at least 2")
         if n_dims is not None and d.shape[1] != n_dims:
             raise DimensionMismatchError(
                 f"{name} demonstration {i} has n={d.shape[1]} coordinates but the others have n={n_dims}; "
