@@ -45,7 +45,7 @@ _KPP_LLOYD = 10  # Lloyd iterations after k-means++ seeding with init="kmeans++"
 _KPP_LLOYD_EXTRA = 0  # ... for the extra initialisations of n_init > 1 (diversity beats polish)
 _SQUAREM_MAX_STEP = 8.0
 # deterministic starts of init="auto": (Lloyd steps, time weight of the Lloyd metric) from time bins
-_AUTO_STARTS = ((0, 1.0), (3, -1.0), (3, 0.5))  # largest SQUAREM step length |a| (a = -1 is two plain EM steps)
+_AUTO_STARTS = ((0,1.0),(3,-1.0),(3,0.5),(6,"near"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -700,6 +700,36 @@ def _refined_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd
     return _lloyd(Xm, w, centers, kact, n_lloyd)
 
 
+def _farthest_point_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0,
+                         first: str = "far") -> Tensor:
+    """Deterministic farthest-point seeding plus ``n_lloyd`` Lloyd steps (B, N, G, K).
+
+    The first centre is the sample farthest from the weighted mean, every next one the sample
+    with the largest squared distance to its nearest centre (k-means++ with the draw replaced by
+    the maximum); Euclidean distances in the working coordinates, samples of weight 0 never
+    chosen. The centre sequence is nested, so it is computed once for the largest ``K``.
+    """
+    B, N, D = Xs.shape
+    dev = Xs.device
+    G = k_eff.shape[1]
+    rows = torch.arange(B, device=dev)
+    W = w.sum(-1, keepdim=True)
+    mean = (w[..., None] * Xs).sum(1) / W
+    d2 = (Xs - mean[:, None]).square().sum(-1)
+    if first == "near":
+        d2 = -d2
+    centers = []
+    for _ in range(K):
+        idx = torch.where(w > 0, d2, -math.inf).argmax(-1)  # first of equal maxima
+        c = Xs[rows, idx]  # (B, D)
+        centers.append(c)
+        dc = (Xs - c[:, None]).square().sum(-1)
+        d2 = dc if len(centers) == 1 else torch.minimum(d2, dc)
+    centers = torch.stack(centers, 1)[:, None].expand(B, G, K, D)
+    kact = torch.arange(K, device=dev) < k_eff[..., None]
+    return _lloyd(Xs, w, centers, kact, n_lloyd)
+
+
 def _split_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0) -> Tensor:
     """``K - 1`` time bins (optionally Lloyd-refined), then the bin with the largest weighted
     residual variance of ``x`` given ``t`` split in two along its principal residual axis.
@@ -935,7 +965,9 @@ def fit_gmm(
         parts = []
         if init == "auto":
             for n_lloyd, t_scale in _AUTO_STARTS:
-                if t_scale < 0:
+                if isinstance(t_scale, str):
+                    parts.append(_farthest_point_resp(Xs, w, k_eff, K, n_lloyd, t_scale))
+                elif t_scale < 0:
                     parts.append(_split_time_bin_resp(Xs, w, k_eff, K, n_lloyd))
                 else:
                     parts.append(_time_bin_resp(Xs, w, k_eff, K) if n_lloyd == 0 else

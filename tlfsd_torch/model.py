@@ -706,8 +706,10 @@ class TLFSD(nn.Module):
         ``B0 (C, T, n)``, ``BK (C, T, n, k n)``: each candidate's affine solution at ``eta = 0``;
         ``cv (R, k n)`` constraint values. The hazard is the part of the failed demos far from
         every successful demo. Score: the 10% quantile over (a subsample of) time of the distance
-        to the nearest hazard point, so that the closest approaches count. Ties within 5% go to
-        the larger mode (more demos, better statistics). Returns ``(R,)``.
+        to the nearest hazard point, so that the closest approaches count. The largest mode
+        whose score is within 80% of the best wins (more demos, better statistics; a mode is
+        split off only when the whole set's reproduction runs clearly closer to the hazard).
+        Returns ``(R,)``.
         """
         C = B0.shape[0]
         R = cv.shape[0]
@@ -724,7 +726,8 @@ class TLFSD(nn.Module):
         # the closest approaches matter, not the average: the 10% quantile of the distances
         score = d.quantile(0.1, dim=1)  # (C, R)
         best = score.amax(0, keepdim=True)
-        near = score >= 0.95 * best
+        # a larger mode is kept while it is nearly as far from the hazard as the best one
+        near = score >= 0.8 * best
         pref = torch.where(near, self._mode_size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))
         return pref.argmax(0)
 
