@@ -134,7 +134,9 @@ METHODS: dict[str, Method] = {
     "tlfsd": TLFSDMethod(),
     "successful_only": TLFSDMethod(use_failed=False),
     # Paper-faithful quadratic with eta a fixed fraction of eta* (kwargs to be settled with the model).
-    "paper_fraction": TLFSDMethod(failure_strength=0.5),
+    # paper-faithful: one quadratic per set (no modes), eta a fixed fraction of eta*
+    "paper_fraction": TLFSDMethod(failure_strength=0.5, modes="none"),
+    "paper_fraction_0.9": TLFSDMethod(failure_strength=0.9, modes="none"),
 }
 
 
@@ -251,7 +253,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "heldout.json"),
                    help="JSON output path")
     p.add_argument("--plot", default=None, metavar="DIR", help="write a PNG per failing case (first 10)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: these problems are small, and extra threads fight for busy cores)")
     args = p.parse_args(argv)
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     names = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in names if m not in METHODS]

@@ -343,7 +343,7 @@ def test_gmm_module(X):
 
 # seeds whose default fit is still below scikit-learn at some K (a local optimum of the
 # deterministic starts): the acceptance gap, kept visible rather than hidden
-_LL_GAP_SEEDS = {0: "K=5", 1: "K=4", 3: "K=4"}
+_LL_GAP_SEEDS = {0: "K=5"}
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])

@@ -262,12 +262,21 @@ def test_fig1_successful_only_crosses_both_avoids():
     assert _chord_excursion(Xb) <= 1.3 * demo_exc
 
 
-@pytest.mark.parametrize("kind", ["multimodal", "hazard"])
-def test_generated_tasks_smoke(kind):
-    ok = 0
-    for seed in range(6):
-        task = make_task(kind, seed=seed, n=2)
+@pytest.mark.parametrize("kind,need", [("multimodal", 0.85), ("hazard", 0.8)])
+def test_generated_tasks(kind, need):
+    """Default settings on generated tasks (2D and 3D, random units and rotations): clear and in the envelope."""
+    good = []
+    for seed in range(20):
+        task = make_task(kind, seed=1000 + seed, n=2 + seed % 2)
         X = TLFSD().fit(task.successful, task.failed).reproduce(task.constraints)
         assert torch.isfinite(X).all()
-        ok += task.is_good(X.numpy())
-    assert ok >= 4
+        good.append(task.is_good(X.numpy()))
+    assert np.mean(good) >= need, f"{kind}: {np.mean(good):.2f} good"
+
+
+def test_demo_fallback_runs_without_paper_data(tmp_path, monkeypatch):
+    import tlfsd_torch.demo as demo
+
+    monkeypatch.setattr(demo, "find_data_dir", lambda: None)
+    path = demo.run_demo(tmp_path)
+    assert path.is_file() and path.stat().st_size > 10_000

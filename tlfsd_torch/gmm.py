@@ -45,7 +45,10 @@ _KPP_LLOYD = 10  # Lloyd iterations after k-means++ seeding with init="kmeans++"
 _KPP_LLOYD_EXTRA = 0  # ... for the extra initialisations of n_init > 1 (diversity beats polish)
 _SQUAREM_MAX_STEP = 8.0
 # deterministic starts of init="auto": (Lloyd steps, time weight of the Lloyd metric) from time bins
-_AUTO_STARTS = ((0,1.0),(3,-1.0),(3,0.5),(6,"near"))
+# deterministic starts of init="auto": (Lloyd steps, time weight of the Lloyd metric) from time bins;
+# a negative time weight -s: K - 1 such bins with one split along the residual axis (time weight s);
+# "farthest": farthest-point seeding from the sample nearest the mean, then Lloyd steps
+_AUTO_STARTS = ((0, 1.0), (3, -1.0), (3, 0.5), (3, "farthest"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -700,14 +703,15 @@ def _refined_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd
     return _lloyd(Xm, w, centers, kact, n_lloyd)
 
 
-def _farthest_point_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0,
-                         first: str = "far") -> Tensor:
+def _farthest_point_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0) -> Tensor:
     """Deterministic farthest-point seeding plus ``n_lloyd`` Lloyd steps (B, N, G, K).
 
-    The first centre is the sample farthest from the weighted mean, every next one the sample
+    The first centre is the sample nearest the weighted mean, every next one the sample
     with the largest squared distance to its nearest centre (k-means++ with the draw replaced by
     the maximum); Euclidean distances in the working coordinates, samples of weight 0 never
-    chosen. The centre sequence is nested, so it is computed once for the largest ``K``.
+    chosen (ties: the first, so duplicating a sample changes nothing). The centre sequence is
+    nested, so it is computed once for the largest ``K``. Rotation-invariant wherever the working
+    metric is (see ``reg_reference``).
     """
     B, N, D = Xs.shape
     dev = Xs.device
@@ -715,9 +719,7 @@ def _farthest_point_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: 
     rows = torch.arange(B, device=dev)
     W = w.sum(-1, keepdim=True)
     mean = (w[..., None] * Xs).sum(1) / W
-    d2 = (Xs - mean[:, None]).square().sum(-1)
-    if first == "near":
-        d2 = -d2
+    d2 = -(Xs - mean[:, None]).square().sum(-1)  # the first pick: nearest the mean
     centers = []
     for _ in range(K):
         idx = torch.where(w > 0, d2, -math.inf).argmax(-1)  # first of equal maxima
@@ -730,7 +732,8 @@ def _farthest_point_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: 
     return _lloyd(Xs, w, centers, kact, n_lloyd)
 
 
-def _split_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0) -> Tensor:
+def _split_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: int = 0,
+                         time_scale: float = 1.0) -> Tensor:
     """``K - 1`` time bins (optionally Lloyd-refined), then the bin with the largest weighted
     residual variance of ``x`` given ``t`` split in two along its principal residual axis.
 
@@ -741,7 +744,7 @@ def _split_time_bin_resp(Xs: Tensor, w: Tensor, k_eff: Tensor, K: int, n_lloyd: 
     B, N, D = Xs.shape
     G = k_eff.shape[1]
     km1 = (k_eff - 1).clamp_min(1)
-    R = _refined_time_bin_resp(Xs, w, km1, K, n_lloyd) if n_lloyd else _time_bin_resp(Xs, w, km1, K)
+    R = _refined_time_bin_resp(Xs, w, km1, K, n_lloyd, time_scale) if n_lloyd else _time_bin_resp(Xs, w, km1, K)
     if D < 2:
         return R
     Rw = R * w[:, :, None, None]
@@ -841,7 +844,9 @@ def fit_gmm(
         same batched EM: time bins; ``K - 1`` time bins refined by 3 Lloyd steps, with the bin of
         largest residual variance of ``x`` given ``t`` split along its principal residual axis
         (two components sharing a time span); time bins refined by 3 Lloyd steps with time
-        weighted 0.5 (Euclidean distances in the working coordinates). After ``prune_after``
+        weighted 0.5 (Euclidean distances in the working coordinates); deterministic
+        farthest-point seeding (k-means++ with the draw replaced by the farthest sample, starting
+        from the sample nearest the mean) refined by 3 Lloyd steps. After ``prune_after``
         iterations only the best start per (data set, candidate) goes on.
         ``"time_bins"``: deterministic; split column 0 into ``K`` bins of equal weight (weighted
         quantiles, ties kept together), hard responsibilities by bin, one M-step.
@@ -965,10 +970,10 @@ def fit_gmm(
         parts = []
         if init == "auto":
             for n_lloyd, t_scale in _AUTO_STARTS:
-                if isinstance(t_scale, str):
-                    parts.append(_farthest_point_resp(Xs, w, k_eff, K, n_lloyd, t_scale))
+                if t_scale == "farthest":
+                    parts.append(_farthest_point_resp(Xs, w, k_eff, K, n_lloyd))
                 elif t_scale < 0:
-                    parts.append(_split_time_bin_resp(Xs, w, k_eff, K, n_lloyd))
+                    parts.append(_split_time_bin_resp(Xs, w, k_eff, K, n_lloyd, -t_scale))
                 else:
                     parts.append(_time_bin_resp(Xs, w, k_eff, K) if n_lloyd == 0 else
                                  _refined_time_bin_resp(Xs, w, k_eff, K, n_lloyd, t_scale))

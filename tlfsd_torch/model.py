@@ -561,6 +561,8 @@ class TLFSD(nn.Module):
             Also return a dict: ``eta`` (failure weight used), ``eta_critical`` (``eta*``),
             ``failure_strength`` (``eta / eta*``), ``smoothness`` (the ``lambda`` used), ``mode``
             (successful mode used, see :meth:`gmr`), ``failed_weight`` (the ``w_t``),
+            ``successful_mean``/``successful_cov``/``failed_mean``/``failed_cov`` (the GMR terms of
+            the solved objective: ``gmr("successful", mode=info["mode"])`` and ``gmr("failed")``),
             ``constraint_error`` (max distance to a constraint, data units), ``positive_definite``,
             ``time_s``. Batched calls give tensors of length ``B``.
 
@@ -625,6 +627,13 @@ class TLFSD(nn.Module):
             "mode_members": [self.encodings_[int(c)].members if self.encodings_ else () for c in cidx.tolist()]
             if cons.batched else (self.encodings_[int(cidx[0])].members if self.encodings_ else ()),
             "failed_weight": out(w),
+            # the exact terms of the solved objective (see :meth:`objective`), for cross-checks
+            "successful_mean": out(torch.stack([self.encodings_[int(c)].mean for c in cidx.tolist()]))
+            if self.encodings_ else None,
+            "successful_cov": out(torch.stack([self.encodings_[int(c)].cov for c in cidx.tolist()]))
+            if self.encodings_ else None,
+            "failed_mean": self.failed_encoding_.mean if self.failed_encoding_ is not None else None,
+            "failed_cov": self.failed_encoding_.cov if self.failed_encoding_ is not None else None,
             "constraint_error": out(err),
             "positive_definite": True,
             "constraint_mode": self.constraint_mode,
