@@ -280,3 +280,20 @@ def test_demo_fallback_runs_without_paper_data(tmp_path, monkeypatch):
     monkeypatch.setattr(demo, "find_data_dir", lambda: None)
     path = demo.run_demo(tmp_path)
     assert path.is_file() and path.stat().st_size > 10_000
+
+
+def test_gradient_wrt_constraint_values_matches_finite_differences():
+    succ, fail = toy(1)
+    m = TLFSD(n_points=40).fit(succ, fail)
+    s = torch.tensor([0.3, -0.4], dtype=torch.float64, requires_grad=True)
+    g = torch.tensor([10.0, 0.2], dtype=torch.float64)
+    w = torch.linspace(0, 1, 40, dtype=torch.float64)[:, None]
+    loss = lambda X: (w * X ** 2).sum()
+    loss(m.reproduce({0: s, -1: g})).backward()
+    eps = 1e-6
+    for i in range(2):
+        e = torch.zeros(2, dtype=torch.float64)
+        e[i] = eps
+        with torch.no_grad():
+            fd = (loss(m.reproduce({0: s + e, -1: g})) - loss(m.reproduce({0: s - e, -1: g}))) / (2 * eps)
+        assert float(s.grad[i]) == pytest.approx(float(fd), rel=1e-5)
