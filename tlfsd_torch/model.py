@@ -549,30 +549,14 @@ class TLFSD(nn.Module):
             self._plans[key] = plan
         return plan
 
-    def reproduce(self, constraints: dict | None = None, *, return_info: bool = False):
-        """Reproduce a trajectory under point constraints.
+    def _solve_constraints(self, constraints: dict | None):
+        """Parse, plan and solve: ``(cons, plan, X (R, T, n), cidx (R,), gsel (R,))``.
 
-        Parameters
-        ----------
-        constraints : dict {int: array-like}
-            Time index (negative allowed) -> point ``(n,)`` or batch of points ``(B, n)``. All
-            batched points must share ``B``; single points are broadcast.
-        return_info : bool
-            Also return a dict: ``eta`` (failure weight used), ``eta_critical`` (``eta*``),
-            ``failure_strength`` (``eta / eta*``), ``smoothness`` (the ``lambda`` used), ``mode``
-            (successful mode used, see :meth:`gmr`), ``failed_weight`` (the ``w_t``),
-            ``successful_mean``/``successful_cov``/``failed_mean``/``failed_cov`` (the GMR terms of
-            the solved objective: ``gmr("successful", mode=info["mode"])`` and ``gmr("failed")``),
-            ``constraint_error`` (max distance to a constraint, data units), ``positive_definite``,
-            ``time_s``. Batched calls give tensors of length ``B``.
-
-        Returns
-        -------
-        Tensor
-            ``(n_points, n)``, or ``(B, n_points, n)`` for batched constraints.
+        ``cidx`` is the mode and ``gsel`` the index into that mode's eta grid of each of the ``R``
+        problems; with no successful set the plan's candidate axis is the problem itself (``cidx``
+        is 0 and the factor of problem ``r`` is ``plan.factor[r, 0]``).
         """
         self._check_fitted()
-        t0 = time.perf_counter()
         T, n = self.n_points, self.n_dims_
         cons = parse_constraints(constraints, T, n, dtype=self.dtype, device=self.device)
         R = cons.value.shape[0]
@@ -601,6 +585,33 @@ class TLFSD(nn.Module):
             # 2. the failure weight within that mode: the divergence budget over the eta grid
             gsel = self._budget_choice(plan, cidx, cv)
             Xout = self._affine(B0, BK, cidx, gsel, cv)
+        return cons, plan, Xout, cidx, gsel
+
+    def reproduce(self, constraints: dict | None = None, *, return_info: bool = False):
+        """Reproduce a trajectory under point constraints.
+
+        Parameters
+        ----------
+        constraints : dict {int: array-like}
+            Time index (negative allowed) -> point ``(n,)`` or batch of points ``(B, n)``. All
+            batched points must share ``B``; single points are broadcast.
+        return_info : bool
+            Also return a dict: ``eta`` (failure weight used), ``eta_critical`` (``eta*``),
+            ``failure_strength`` (``eta / eta*``), ``smoothness`` (the ``lambda`` used), ``mode``
+            (successful mode used, see :meth:`gmr`), ``failed_weight`` (the ``w_t``),
+            ``successful_mean``/``successful_cov``/``failed_mean``/``failed_cov`` (the GMR terms of
+            the solved objective: ``gmr("successful", mode=info["mode"])`` and ``gmr("failed")``),
+            ``constraint_error`` (max distance to a constraint, data units), ``positive_definite``,
+            ``time_s``. Batched calls give tensors of length ``B``.
+
+        Returns
+        -------
+        Tensor
+            ``(n_points, n)``, or ``(B, n_points, n)`` for batched constraints.
+        """
+        t0 = time.perf_counter()
+        cons, plan, Xout, cidx, gsel = self._solve_constraints(constraints)
+        R = cons.value.shape[0]
         eta_used = plan.etas[cidx, gsel]
         eta_crit = plan.eta_critical[cidx]
         if not torch.isfinite(Xout).all():
@@ -739,6 +750,140 @@ class TLFSD(nn.Module):
         near = score >= 0.8 * best
         pref = torch.where(near, self._mode_size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))
         return pref.argmax(0)
+
+    # ------------------------------------------------------------------ the trajectory distribution
+    @staticmethod
+    def _select_factor(factor: Any, flat: Tensor) -> Any:
+        """The batch elements ``flat`` (indices into the flattened batch) of a :class:`BandedCholesky`."""
+        from .solver import BandedCholesky, _Level
+
+        idx = flat.to(device=factor._logdet.device, dtype=torch.long)
+        ok = factor.ok.reshape(-1)[idx]
+        return BandedCholesky(
+            ok=ok,
+            batch_shape=torch.Size([idx.numel()]),
+            T=factor.T,
+            n=factor.n,
+            p=factor.p,
+            _m=factor._m,
+            _N=factor._N,
+            _logdet=factor._logdet.reshape(-1)[idx],
+            _levels=[_Level(lv.Q[idx], lv.M[idx], lv.C[idx], lv.padded) for lv in factor._levels],
+            _top_inv=None if factor._top_inv is None else factor._top_inv[idx],
+            _top_C=None if factor._top_C is None else factor._top_C[idx],
+            _bl=None if factor._bl is None else factor._bl.map(lambda t: t[..., idx]),
+            _all_ok=bool(ok.all()),
+        )
+
+    def _distribution_parts(self, constraints: dict | None):
+        """``(cons, X* (R, T, n), flat factor indices (R,), plan)`` of the solved objectives."""
+        cons, plan, Xout, cidx, gsel = self._solve_constraints(constraints)
+        C, G = plan.etas.shape
+        R = cons.value.shape[0]
+        if not self.encodings_:  # failed-only: the plan's candidate axis is the problem itself
+            flat = torch.arange(R, device=self.device) * G
+        else:
+            flat = cidx * G + gsel
+        if not torch.isfinite(Xout).all():
+            raise FloatingPointError("non-finite reproduction; please report this with your data")
+        return cons, Xout, flat, plan
+
+    def sample(self, constraints: dict | None = None, n_samples: int = 1, *,
+               generator: torch.Generator | None = None, return_info: bool = False):
+        """Draw trajectories from the Gaussian the TLFSD objective defines.
+
+        Where the objective is positive definite (always, unless ``strict=True`` raised),
+        ``J(X) = X^T Q X - 2 q^T X + c`` with ``Q`` the Hessian :meth:`reproduce` factors (at the
+        failure weight ``eta`` and mode it chose for these constraints). With ``"exact"``
+        constraints the pinned points are eliminated: they equal their constraint values in every
+        sample, and the free points ``X_f`` follow
+
+            ``X_f ~ N(X*_f, Q_ff^{-1})``,  density ``∝ exp(-J(X) / 2)``,
+
+        where ``X* = reproduce(constraints)`` (the mean and mode) and ``Q_ff`` is ``Q`` restricted
+        to the free points. With ``"penalty"`` constraints no point is pinned and the whole
+        trajectory follows ``N(X*, Q^{-1})`` (``Q`` including the penalty). A draw is
+        ``X = X* + U^{-1} z`` with ``z ~ N(0, I)`` and ``Q_elim = U^T U`` the cached banded factor
+        (one banded triangular solve for all samples); the pinned rows of ``U^{-1} z`` are set to
+        zero, which is exact because they are decoupled identity blocks of ``Q_elim``.
+
+        Parameters
+        ----------
+        constraints : dict
+            As for :meth:`reproduce`; batched values give one distribution per batch element.
+        n_samples : int
+            Samples per distribution.
+        generator : torch.Generator, optional
+            Source of the normal draws (on the model's device), for reproducible samples.
+        return_info : bool
+            Also return a dict with ``mean`` (``X*``), ``eta`` and ``mode`` of each distribution.
+
+        Returns
+        -------
+        Tensor
+            ``(n_samples, T, n)``, or ``(B, n_samples, T, n)`` for batched constraints.
+        """
+        if not isinstance(n_samples, int) or n_samples < 1:
+            raise InputError(f"n_samples must be a positive int, got {n_samples!r}")
+        cons, Xs, flat, plan = self._distribution_parts(constraints)
+        R, T, n = Xs.shape
+        fac = self._select_factor(plan.factor, flat)
+        z = torch.randn(R, T, n, n_samples, generator=generator, dtype=self.dtype, device=self.device)
+        Y = fac.solve_sqrt_t(z, columns=True).permute(0, 3, 1, 2)  # (R, S, T, n)
+        X = Xs[:, None] + Y
+        if self.constraint_mode == "exact" and cons.index.numel():
+            X[:, :, cons.index] = cons.value[:, None]
+        if not torch.isfinite(X).all():
+            raise FloatingPointError("non-finite sample; please report this with your data")
+        if not cons.batched:
+            X, Xs = X[0], Xs[0]
+        if not return_info:
+            return X
+        C, G = plan.etas.shape
+        cidx, gsel = flat // G, flat % G
+        eta = plan.etas[cidx, gsel]
+        mode = torch.zeros_like(cidx) if not self.encodings_ else cidx
+        info = {"mean": Xs, "eta": eta if cons.batched else eta[0], "mode": mode if cons.batched else mode[0]}
+        return X, info
+
+    def trajectory_distribution(self, constraints: dict | None = None) -> tuple[Tensor, Tensor]:
+        """Mean and covariance of the distribution :meth:`sample` draws from (dense; small ``T`` only).
+
+        Returns
+        -------
+        mean : Tensor
+            ``(T, n)`` (``(B, T, n)`` batched): ``X* = reproduce(constraints)``.
+        cov : Tensor
+            ``(T n, T n)`` (``(B, T n, T n)``) over the flattened trajectory ``X.reshape(-1)``
+            (point-major): ``Q_ff^{-1}`` on the free points, zero rows and columns at pinned points
+            (``"exact"`` constraints).
+        """
+        from .solver import band_to_dense
+
+        cons, Xs, flat, plan = self._distribution_parts(constraints)
+        R, T, n = Xs.shape
+        C, G = plan.etas.shape
+        H = plan.extra["H"].reshape(C * G, *plan.extra["H"].shape[2:])[flat]
+        Q = band_to_dense(self._matrix(H, cons))
+        cov = torch.linalg.inv(Q)
+        cov = 0.5 * (cov + cov.transpose(-1, -2))
+        if self.constraint_mode == "exact" and cons.index.numel():
+            pinned = torch.zeros(T, n, dtype=torch.bool, device=self.device)
+            pinned[cons.index] = True
+            pinned = pinned.reshape(-1)
+            cov[:, pinned] = 0.0
+            cov[:, :, pinned] = 0.0
+        if not cons.batched:
+            return Xs[0], cov[0]
+        return Xs, cov
+
+    def refine(self, constraints: dict | None, label: Any, *, max_iterations: int = 5, n_candidates: int = 1,
+               successful: Any = None, failed: Any = None, generator: torch.Generator | None = None):
+        """Iterative refinement (paper Sec. IV-E); see :func:`tlfsd_torch.refine.refine`."""
+        from .refine import refine
+
+        return refine(self, constraints, label, max_iterations=max_iterations, n_candidates=n_candidates,
+                      successful=successful, failed=failed, generator=generator)
 
     def objective(self, X: Any, constraints: dict | None = None, *, eta: float | None = None,
                   mode: int | None = None) -> Tensor:

@@ -1,5 +1,13 @@
-"""Baselines the paper compares TLFSD with, behind :class:`~tlfsd_torch.baselines.base.TrajectoryLearner`."""
+"""Baselines the paper compares TLFSD with, behind :class:`~tlfsd_torch.baselines.base.TrajectoryLearner`.
+
+- :class:`~tlfsd_torch.baselines.dmp.DMP`: discrete DMP, Pastor et al. 2009 (start/goal adaptation).
+- :class:`~tlfsd_torch.baselines.lte.LTE`: Laplacian Trajectory Editing, Nierhoff et al. 2016.
+- :class:`~tlfsd_torch.baselines.gmr_wem.GMRwEM`: GMM/GMR with weighted EM, Argall et al. 2010.
+"""
 
 from .base import TrajectoryLearner
+from .dmp import DMP
+from .gmr_wem import GMRwEM, paper_wem_weights
+from .lte import LTE
 
-__all__ = ["TrajectoryLearner"]
+__all__ = ["TrajectoryLearner", "DMP", "LTE", "GMRwEM", "paper_wem_weights"]

@@ -1,0 +1,228 @@
+"""Iterative refinement (paper Sec. IV-E): reproduce, label, add to the matching set, refit, repeat.
+
+>>> history = model.refine({0: start, -1: goal}, label=env_success)        # doctest: +SKIP
+>>> history.succeeded, len(history.steps)                                  # doctest: +SKIP
+
+``label`` is any callable ``(T, n) tensor -> bool``: an environment's success test, a geometric
+check, or a person's answer (:func:`console_labeller`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+from .errors import ConstraintError, InputError
+from .preprocess import as_demo_set
+
+if TYPE_CHECKING:
+    from .model import TLFSD
+
+__all__ = ["RefinementStep", "RefinementHistory", "refine", "console_labeller"]
+
+Labeller = Callable[[Tensor], bool]
+
+
+class RefinementStep(NamedTuple):
+    """One labelled candidate: ``(iteration, trajectory (T, n), label)``.
+
+    ``iteration`` counts from 1; with ``n_candidates > 1`` several steps share an iteration
+    (the first of them is the reproduction, the others samples).
+    """
+
+    iteration: int
+    trajectory: Tensor
+    label: bool
+
+
+@dataclass
+class RefinementHistory:
+    """What :func:`refine` did.
+
+    Attributes
+    ----------
+    steps : list of RefinementStep
+        Every labelled candidate, in order.
+    model : TLFSD
+        The final model (the one whose candidate succeeded, or the last refit).
+    succeeded : bool
+        Whether some candidate was labelled successful.
+    constraints : dict
+        The constraints every candidate was reproduced under.
+    initial_demos : list of (ndarray, bool)
+        The demos the refinement started from, with their labels (drawn by :meth:`plot`).
+    """
+
+    steps: list[RefinementStep] = field(default_factory=list)
+    model: Any = None
+    succeeded: bool = False
+    constraints: dict = field(default_factory=dict)
+    initial_demos: list = field(default_factory=list, repr=False)  # [(ndarray (T, n), successful?)]
+
+    @property
+    def n_iterations(self) -> int:
+        """Number of iterations run (reproduce-label rounds)."""
+        return max((s.iteration for s in self.steps), default=0)
+
+    @property
+    def reproductions(self) -> list[RefinementStep]:
+        """The first candidate (the model's reproduction) of every iteration."""
+        seen: set[int] = set()
+        out = []
+        for s in self.steps:
+            if s.iteration not in seen:
+                seen.add(s.iteration)
+                out.append(s)
+        return out
+
+    @property
+    def solution(self) -> Tensor | None:
+        """The first candidate labelled successful, or ``None``."""
+        return next((s.trajectory for s in self.steps if s.label), None)
+
+    def plot(self, ax: Any = None, *, demos: bool = True, samples: bool = True) -> Any:
+        """Draw every iteration's candidates on a 2D axis, coloured by label.
+
+        Successful candidates are green, failed ones red (the reproductions solid and darker
+        with the iteration, extra samples thin); the model's initial demos are drawn dashed
+        (``demos``) and the constraints as black dots. Returns the axis.
+        """
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6, 5))
+        first = {s.iteration: s for s in self.reproductions}
+        n_it = max(self.n_iterations, 1)
+        for s in self.steps:
+            X = s.trajectory.detach().cpu().numpy()
+            if X.shape[-1] < 2:
+                raise InputError("RefinementHistory.plot draws 2D trajectories (n >= 2)")
+            shade = 0.35 + 0.65 * s.iteration / n_it
+            color = (0.0, 0.55 * shade, 0.0) if s.label else (0.85 * shade, 0.1, 0.1)
+            if first[s.iteration] is s:
+                ax.plot(X[:, 0], X[:, 1], color=color, lw=2, zorder=3,
+                        label=f"iteration {s.iteration}: {'success' if s.label else 'failure'}")
+            elif samples:
+                ax.plot(X[:, 0], X[:, 1], color=color, lw=0.7, alpha=0.6, zorder=2)
+        if demos:
+            for Xd, ok in self.initial_demos:
+                ax.plot(Xd[:, 0], Xd[:, 1], "--", color="tab:green" if ok else "tab:red", lw=1.2, zorder=2)
+        for v in self.constraints.values():
+            p = torch.as_tensor(v).detach().cpu().reshape(-1).numpy()
+            ax.plot(p[0], p[1], "ko", ms=6, zorder=4)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.legend(loc="best", fontsize=8)
+        return ax
+
+
+def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_iterations: int = 5,
+           n_candidates: int = 1, successful: Any = None, failed: Any = None,
+           generator: torch.Generator | None = None) -> RefinementHistory:
+    """Refine a model by labelling its own reproductions (paper Sec. IV-E).
+
+    Each iteration reproduces under ``constraints``; with ``n_candidates > 1`` it also draws
+    ``n_candidates - 1`` samples of the trajectory distribution (:meth:`TLFSD.sample`). All
+    candidates are labelled together by ``label(X) -> bool``. If any is successful the loop stops
+    (the model is not refitted). Otherwise every candidate joins the failed set (and any labelled
+    successful the successful set), the model is refitted with its hyper-parameters, and the
+    next iteration starts, up to ``max_iterations``.
+
+    Parameters
+    ----------
+    model : TLFSD
+        Refitted in place (its hyper-parameters are kept).
+    constraints : dict
+        Single (unbatched) constraints, as for :meth:`TLFSD.reproduce`.
+    label : callable
+        ``(T, n) tensor -> bool``, True for success.
+    max_iterations, n_candidates : int
+    successful, failed : demonstrations, optional
+        The starting sets (anything :meth:`TLFSD.fit` accepts). ``None`` for both: the model's
+        own fitted sets (``model.successful_`` / ``model.failed_``); giving one uses it and an
+        empty other set.
+    generator : torch.Generator, optional
+        For the extra candidates' samples.
+
+    Returns
+    -------
+    RefinementHistory
+    """
+    if not isinstance(max_iterations, int) or max_iterations < 1:
+        raise InputError(f"max_iterations must be a positive int, got {max_iterations!r}")
+    if not isinstance(n_candidates, int) or n_candidates < 1:
+        raise InputError(f"n_candidates must be a positive int, got {n_candidates!r}")
+    if not callable(label):
+        raise InputError("label must be a callable trajectory -> bool (e.g. an environment's success test)")
+    if successful is None and failed is None:
+        model._check_fitted()
+        S, F = model.successful_, model.failed_
+    else:
+        kw = dict(n_points=model.n_points, resampler=model.resample, dtype=model.dtype, device=model.device)
+        S = as_demo_set(successful, name="successful", **kw)
+        F = as_demo_set(failed, name="failed", n_dims=S.shape[-1] if S.shape[0] else None, **kw)
+        model.fit(successful=S if S.shape[0] else None, failed=F if F.shape[0] else None)
+        S, F = model.successful_, model.failed_
+    cons = dict(constraints or {})
+    hist = RefinementHistory(model=model, constraints=cons)
+    hist.initial_demos = [(x.detach().cpu().numpy(), True) for x in S] + [(x.detach().cpu().numpy(), False) for x in F]
+    for it in range(1, max_iterations + 1):
+        X = model.reproduce(cons)
+        if X.ndim != 2:
+            raise ConstraintError("refine() takes single (unbatched) constraint values")
+        cands = [X]
+        if n_candidates > 1:
+            cands += list(model.sample(cons, n_candidates - 1, generator=generator))
+        labels = [bool(label(c)) for c in cands]
+        hist.steps += [RefinementStep(it, c, lab) for c, lab in zip(cands, labels, strict=True)]
+        if any(labels):
+            hist.succeeded = True
+            break
+        if it == max_iterations:
+            break
+        good = [c for c, lab in zip(cands, labels, strict=True) if lab]
+        bad = [c for c, lab in zip(cands, labels, strict=True) if not lab]
+        if good:
+            S = torch.cat([S, torch.stack(good)])
+        if bad:
+            F = torch.cat([F, torch.stack(bad)])
+        model.fit(successful=S if S.shape[0] else None, failed=F if F.shape[0] else None)
+    return hist
+
+
+def console_labeller(show: bool = True, *, prompt: str = "Was this reproduction successful? [y/n] ",
+                     draw: Callable[[Any, Tensor], None] | None = None) -> Labeller:
+    """A person as the labeller: show the trajectory (``show``) and ask y/n on stdin.
+
+    ``draw(ax, X)`` adds context to the figure (obstacles, demos); by default only the 2D
+    trajectory is drawn. Answers other than y/yes/n/no are asked again.
+    """
+
+    def label(X: Tensor) -> bool:
+        if show:
+            import matplotlib.pyplot as plt
+
+            fig, ax = plt.subplots(figsize=(5, 4))
+            P = X.detach().cpu().numpy()
+            if draw is not None:
+                draw(ax, X)
+            ax.plot(P[:, 0], P[:, 1], "b-", lw=2, label="reproduction")
+            ax.plot(P[[0, -1], 0], P[[0, -1], 1], "ko")
+            ax.set_aspect("equal", adjustable="datalim")
+            plt.show(block=False)
+            plt.pause(0.1)
+        try:
+            while True:
+                ans = input(prompt).strip().lower()
+                if ans in ("y", "yes"):
+                    return True
+                if ans in ("n", "no"):
+                    return False
+        finally:
+            if show:
+                plt.close(fig)
+
+    return label
