@@ -752,29 +752,6 @@ class TLFSD(nn.Module):
         return pref.argmax(0)
 
     # ------------------------------------------------------------------ the trajectory distribution
-    @staticmethod
-    def _select_factor(factor: Any, flat: Tensor) -> Any:
-        """The batch elements ``flat`` (indices into the flattened batch) of a :class:`BandedCholesky`."""
-        from .solver import BandedCholesky, _Level
-
-        idx = flat.to(device=factor._logdet.device, dtype=torch.long)
-        ok = factor.ok.reshape(-1)[idx]
-        return BandedCholesky(
-            ok=ok,
-            batch_shape=torch.Size([idx.numel()]),
-            T=factor.T,
-            n=factor.n,
-            p=factor.p,
-            _m=factor._m,
-            _N=factor._N,
-            _logdet=factor._logdet.reshape(-1)[idx],
-            _levels=[_Level(lv.Q[idx], lv.M[idx], lv.C[idx], lv.padded) for lv in factor._levels],
-            _top_inv=None if factor._top_inv is None else factor._top_inv[idx],
-            _top_C=None if factor._top_C is None else factor._top_C[idx],
-            _bl=None if factor._bl is None else factor._bl.map(lambda t: t[..., idx]),
-            _all_ok=bool(ok.all()),
-        )
-
     def _distribution_parts(self, constraints: dict | None):
         """``(cons, X* (R, T, n), flat factor indices (R,), plan)`` of the solved objectives."""
         cons, plan, Xout, cidx, gsel = self._solve_constraints(constraints)
@@ -827,7 +804,7 @@ class TLFSD(nn.Module):
             raise InputError(f"n_samples must be a positive int, got {n_samples!r}")
         cons, Xs, flat, plan = self._distribution_parts(constraints)
         R, T, n = Xs.shape
-        fac = self._select_factor(plan.factor, flat)
+        fac = plan.factor.select(flat)
         z = torch.randn(R, T, n, n_samples, generator=generator, dtype=self.dtype, device=self.device)
         Y = fac.solve_sqrt_t(z, columns=True).permute(0, 3, 1, 2)  # (R, S, T, n)
         X = Xs[:, None] + Y

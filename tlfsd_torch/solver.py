@@ -603,6 +603,26 @@ class BandedCholesky:
 
     # -- helpers ---------------------------------------------------------------------------------
 
+    def select(self, flat: Tensor) -> BandedCholesky:
+        """The factor of the batch elements ``flat`` (indices into the flattened batch), batch ``(len(flat),)``."""
+        idx = flat.to(device=self._logdet.device, dtype=torch.long)
+        ok = self.ok.reshape(-1)[idx]
+        return BandedCholesky(
+            ok=ok,
+            batch_shape=torch.Size([idx.numel()]),
+            T=self.T,
+            n=self.n,
+            p=self.p,
+            _m=self._m,
+            _N=self._N,
+            _logdet=self._logdet.reshape(-1)[idx],
+            _levels=[_Level(lv.Q[idx], lv.M[idx], lv.C[idx], lv.padded) for lv in self._levels],
+            _top_inv=None if self._top_inv is None else self._top_inv[idx],
+            _top_C=None if self._top_C is None else self._top_C[idx],
+            _bl=None if self._bl is None else self._bl.map(lambda t: t[..., idx]),
+            _all_ok=bool(ok.all()),
+        )
+
     def _prepare(self, b: Tensor, columns: bool | None) -> tuple[Tensor, bool, torch.Size, int, bool]:
         """Bring ``b`` to (B, N, m, R') form; returns it with what is needed to undo that."""
         if b.dtype != self._logdet.dtype or b.device != self._logdet.device:
