@@ -297,3 +297,15 @@ def test_gradient_wrt_constraint_values_matches_finite_differences():
         with torch.no_grad():
             fd = (loss(m.reproduce({0: s + e, -1: g})) - loss(m.reproduce({0: s - e, -1: g}))) / (2 * eps)
         assert float(s.grad[i]) == pytest.approx(float(fd), rel=1e-5)
+
+
+def test_failed_only_batched_info_is_per_problem():
+    _, fail = toy(8)
+    m = TLFSD(n_points=40).fit(None, fail)
+    starts = np.array([[0.0, 0.0], [0.0, 2.0], [1.0, -1.0]])
+    X, info = m.reproduce({0: starts, -1: np.array([10.0, 0.0])}, return_info=True)
+    for i in range(3):
+        Xi, ii = m.reproduce({0: starts[i], -1: np.array([10.0, 0.0])}, return_info=True)
+        torch.testing.assert_close(X[i], Xi)
+        assert float(info["eta"][i]) == pytest.approx(float(ii["eta"]))
+        torch.testing.assert_close(info["failed_weight"][i], ii["failed_weight"])

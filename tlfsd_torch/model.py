@@ -612,8 +612,10 @@ class TLFSD(nn.Module):
         t0 = time.perf_counter()
         cons, plan, Xout, cidx, gsel = self._solve_constraints(constraints)
         R = cons.value.shape[0]
-        eta_used = plan.etas[cidx, gsel]
-        eta_crit = plan.eta_critical[cidx]
+        # the plan's candidate of each problem: its mode, or (failed-only) the problem itself
+        pidx = cidx if self.encodings_ else torch.arange(R, device=self.device)
+        eta_used = plan.etas[pidx, gsel]
+        eta_crit = plan.eta_critical[pidx]
         if not torch.isfinite(Xout).all():
             raise FloatingPointError("non-finite reproduction; please report this with your data")
         if not cons.batched:
@@ -622,8 +624,8 @@ class TLFSD(nn.Module):
             return Xout
         Xb = Xout if cons.batched else Xout[None]
         err = (Xb[:, cons.index] - cons.value).norm(dim=-1).amax(-1) if cons.index.numel() else Xb.new_zeros(R)
-        lams = torch.tensor(plan.extra["lams"], dtype=self.dtype, device=self.device)[cidx]
-        w = plan.extra["w"][cidx]
+        lams = torch.tensor(plan.extra["lams"], dtype=self.dtype, device=self.device)[pidx]
+        w = plan.extra["w"][pidx]
 
         def out(v):
             return v if cons.batched else v[0]
@@ -671,7 +673,6 @@ class TLFSD(nn.Module):
         """
         G = plan.etas.shape[1]
         R = cv.shape[0]
-        ar = torch.arange(R, device=cv.device)
         if G == 1:
             return torch.zeros(R, dtype=torch.long, device=cv.device)
         x = plan.extra
@@ -701,7 +702,6 @@ class TLFSD(nn.Module):
             good = ok(mid)
             lo = torch.where(good, mid, lo)
             hi = torch.where(good, hi, mid - 1)
-        del ar
         return lo
 
     @staticmethod
