@@ -38,6 +38,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.append(str(ROOT))
 
+import torch  # noqa: E402
+
+from tlfsd_torch.preprocess import resample_arclength  # noqa: E402
 from tlfsd_torch.tasks import Task, make_suite, plot_task  # noqa: E402
 
 Method = Callable[[Task], Any]
@@ -46,17 +49,6 @@ Method = Callable[[Task], Any]
 # --------------------------------------------------------------------------------------------------
 # Trivial reference methods (no learning)
 # --------------------------------------------------------------------------------------------------
-
-
-def _resample_arclength(X: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
-    """Resample a polyline (shape (T0, n)) to T points equally spaced in arc length; also the fractions."""
-    X = np.asarray(X, dtype=np.float64)
-    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
-    s = np.linspace(0.0, 1.0, T)
-    if d[-1] <= 0.0:
-        return np.repeat(X[:1], T, axis=0), s
-    u = s * d[-1]
-    return np.stack([np.interp(u, d, X[:, j]) for j in range(X.shape[1])], axis=1), s
 
 
 def straight_line(task: Task, n_points: int = 100) -> np.ndarray:
@@ -76,7 +68,8 @@ def nearest_successful(task: Task, n_points: int = 100) -> np.ndarray:
     """
     start, goal = task.constraints[0], task.constraints[-1]
     k = int(np.argmin([np.linalg.norm(np.asarray(D)[0] - start) for D in task.successful]))
-    X, s = _resample_arclength(task.successful[k], n_points)
+    X = resample_arclength(torch.as_tensor(np.asarray(task.successful[k], dtype=np.float64)), n_points).numpy()
+    s = np.linspace(0.0, 1.0, n_points)  # arc-length fractions of the resampled points
     X = X + (1.0 - s)[:, None] * (start - X[0]) + s[:, None] * (goal - X[-1])
     X[0], X[-1] = start, goal
     return X
@@ -256,8 +249,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: these problems are small, and extra threads fight for busy cores)")
     args = p.parse_args(argv)
-    import torch
-
     if args.threads:
         torch.set_num_threads(args.threads)
 

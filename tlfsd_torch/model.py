@@ -250,8 +250,6 @@ class TLFSD(nn.Module):
         self.failed_ = F
         self.n_dims_ = int((S if S.shape[0] else F).shape[-1])
         self.t_ = phase(self.n_points, dtype=self.dtype, device=self.device)
-        allpts = torch.cat([S, F]).reshape(-1, self.n_dims_)
-        self.scale_ = float(torch.sqrt(((allpts - allpts.mean(0)) ** 2).sum(-1).mean()).clamp_min(1e-300))
 
         groups: list[tuple[int, ...]] = []
         if S.shape[0]:

@@ -646,14 +646,6 @@ def _blend(X: np.ndarray, start: np.ndarray, goal: np.ndarray, r: float) -> np.n
     return X + w0[:, None] * (start - X[0]) + w1[:, None] * (goal - X[-1])
 
 
-def _resample_arclength(X: np.ndarray, T: int) -> np.ndarray:
-    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
-    if d[-1] <= 0.0:
-        return np.repeat(X[:1], T, axis=0)
-    u = np.linspace(0.0, d[-1], T)
-    return np.stack([np.interp(u, d, X[:, j]) for j in range(X.shape[1])], axis=1)
-
-
 _WITNESS_FADES = (1.0, 0.6, 0.4, 0.25, 0.15)
 
 
