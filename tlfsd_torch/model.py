@@ -49,13 +49,26 @@ from .errors import (
 )
 from .gmm import fit_gmm, select_n_components
 from .gmr import gmr as gmr_fn
-from .objective import elastic_band, identity_stencil, quadratic_band, quadratic_value
+from .objective import (
+    Stencil,
+    elastic_band,
+    identity_stencil,
+    laplacian_stencil,
+    quadratic_band,
+    quadratic_value,
+    stencil_apply,
+    tangent_stencil,
+)
 from .preprocess import Resampler, as_demo_set, phase
 from .solver import band_matvec, banded_cholesky
 
 __all__ = ["TLFSD", "Encoding"]
 
 CovarianceKind = Literal["moment", "paper"]
+Coordinate = Literal["cartesian", "tangent", "laplacian"]
+COORDINATES: tuple[str, ...] = ("cartesian", "tangent", "laplacian")
+# the paper's hand-set weights for Cartesian + tangent + Laplacian (Sec. V, Fig. 6)
+PAPER_ALPHA = (0.001, 0.009, 0.99)
 ModeSelection = Literal["auto", "none"]
 
 # failure-weight fractions of eta* tried by the divergence-budget search (dense near the knife edge)
@@ -150,6 +163,19 @@ class TLFSD(nn.Module):
         demos as separate modes and keep the one that best avoids the failed set.
     reg_covar : float
         GMM covariance regularisation, relative to the data variance per coordinate.
+    coordinates : tuple of {"cartesian", "tangent", "laplacian"}
+        Coordinate systems whose successful/failed encodings enter the cost (paper Sec. V): the
+        trajectory itself, its tangent ``G X`` (forward differences) and its Laplacian ``L X``.
+        Each is encoded by its own GMM/GMR per set; the Cartesian encoding is always fitted
+        (modes, hazards, ``lambda`` and :meth:`gmr` use it). With the Laplacian the Hessian has
+        block bandwidth 2; the solver, bounds and batching are the same.
+    alpha : sequence of float, optional
+        Weight of each coordinate's term, in the order of ``coordinates`` (default: equal).
+        Only ratios matter: ``lambda`` is scaled by ``alpha_cartesian`` (so ``smoothness`` keeps
+        its meaning relative to the Cartesian term) and ``eta`` is a fraction of ``eta*``, so
+        multiplying every weight by ``c`` leaves every reproduction unchanged. The paper's
+        hand-set values for all three are ``PAPER_ALPHA = (0.001, 0.009, 0.99)``; see
+        :func:`tlfsd_torch.tuning.tune` to choose them by gradient descent.
     dtype, device
         Of every tensor the model holds and returns (float64 by default).
     """
@@ -173,10 +199,32 @@ class TLFSD(nn.Module):
         penalty: float = 1e6,
         modes: ModeSelection = "auto",
         reg_covar: float = 1e-4,
+        coordinates: tuple[Coordinate, ...] | list[Coordinate] | str = ("cartesian",),
+        alpha: Any = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str | None = None,
     ):
         super().__init__()
+        if isinstance(coordinates, str):
+            coordinates = (coordinates,)
+        coordinates = tuple(coordinates)
+        bad = [c for c in coordinates if c not in COORDINATES]
+        if bad or not coordinates or len(set(coordinates)) != len(coordinates):
+            raise InputError(f"coordinates must be distinct names among {COORDINATES}, got {coordinates!r}")
+        if alpha is None:
+            alpha = (1.0,) * len(coordinates)
+        alpha = tuple(float(a) for a in (alpha.tolist() if isinstance(alpha, Tensor) else alpha))
+        if len(alpha) != len(coordinates) or not all(math.isfinite(a) and a >= 0 for a in alpha) or not any(alpha):
+            raise InputError(f"alpha must give one non-negative weight per coordinate {coordinates}, not all zero; "
+                             f"got {alpha!r}")
+        if lam is None and "cartesian" in coordinates and alpha[coordinates.index("cartesian")] == 0:
+            raise InputError("alpha_cartesian = 0 leaves the scale-free smoothness undefined (it is relative to the "
+                             "Cartesian term); give a small positive weight or an explicit lam=")
+        if lam is None and "cartesian" not in coordinates:
+            raise InputError("without the Cartesian term the scale-free smoothness is undefined; add 'cartesian' "
+                             "(e.g. with a small alpha) or give an explicit lam=")
+        self.coordinates = coordinates
+        self.alpha = alpha
         if not isinstance(n_points, int) or n_points < 3:
             raise TooFewPointsError(f"n_points={n_points!r}: a reproduction needs at least 3 points")
         if n_components != "bic" and (not isinstance(n_components, int) or n_components < 1):
@@ -257,19 +305,168 @@ class TLFSD(nn.Module):
             if self.modes == "auto" and F.shape[0] and S.shape[0] > 1:
                 groups += [g for g in self._mode_candidates(S) if g != groups[0]]
         sets = [S[list(g)] for g in groups] + ([F] if F.shape[0] else [])
-        encs = self._encode(sets, groups + ([tuple(range(F.shape[0]))] if F.shape[0] else []))
-        self.encodings_ = encs[: len(groups)]
-        self.failed_encoding_ = encs[len(groups)] if F.shape[0] else None
+        members = groups + ([tuple(range(F.shape[0]))] if F.shape[0] else [])
+        # every coordinate system of every set in one batched EM
+        coords = self.encoded_coordinates
+        encs = self._encode([stencil_apply(self._stencil(c), x) for c in coords for x in sets], members * len(coords))
+        self.coord_encodings_: dict[str, list[Encoding]] = {}
+        self.coord_failed_: dict[str, Encoding | None] = {}
+        for i, c in enumerate(coords):
+            block = encs[i * len(sets): (i + 1) * len(sets)]
+            self.coord_encodings_[c] = block[: len(groups)]
+            self.coord_failed_[c] = block[len(groups)] if F.shape[0] else None
+        self._set_cartesian_views()
         self._hazard_points()
-        self._mode_size = torch.tensor([len(e.members) for e in self.encodings_], dtype=self.dtype, device=self.device)
         if self.encodings_:
             e = self.encodings_[0]
             r = S - e.mean
             # the demonstrated tube: every successful demo lies within Mahalanobis radius kappa
             self._tube2 = float(torch.einsum("mti,tij,mtj->mt", r, e.precision, r).amax())
+        else:
+            self._tube2 = math.nan
         self._plans = {}
+        self._penalty_ref = None
         self._fitted = True
         return self
+
+    @property
+    def encoded_coordinates(self) -> tuple[str, ...]:
+        """Coordinate systems the model encodes: Cartesian always, then the other cost terms."""
+        return ("cartesian",) + tuple(c for c in self.coordinates if c != "cartesian")
+
+    def _stencil(self, coordinate: str) -> Stencil:
+        T = self.n_points
+        if coordinate == "cartesian":
+            return identity_stencil(T, dtype=self.dtype, device=self.device)
+        if coordinate == "tangent":
+            return tangent_stencil(T, dtype=self.dtype, device=self.device)
+        return laplacian_stencil(T, halved=True, dtype=self.dtype, device=self.device)
+
+    @property
+    def _bandwidth(self) -> int:
+        """Block bandwidth of the Hessian: 2 with the Laplacian term (``L^T P L``), else 1."""
+        return 2 if "laplacian" in self.coordinates else 1
+
+    def _set_cartesian_views(self) -> None:
+        self.encodings_ = self.coord_encodings_["cartesian"]
+        self.failed_encoding_ = self.coord_failed_["cartesian"]
+        self._mode_size = torch.tensor([len(e.members) for e in self.encodings_], dtype=self.dtype, device=self.device)
+
+    # ------------------------------------------------------------------ state (io.py saves it)
+    _HPARAMS = ("n_components", "n_points", "k_range", "covariance", "resample", "smoothness", "lam", "eta",
+                "failure_strength", "divergence_budget", "budget", "strict", "constraint_mode", "penalty", "modes",
+                "reg_covar", "coordinates", "alpha")
+
+    def hyperparameters(self) -> dict:
+        """The constructor arguments, JSON-serialisable (``TLFSD(**model.hyperparameters())``).
+
+        A custom resampler callable cannot be serialised: it is recorded as ``None`` (the
+        default, arc length) with a warning; reproductions of a saved model do not depend on it.
+        """
+        out = {}
+        for k in self._HPARAMS:
+            v = getattr(self, k)
+            if k == "resample" and callable(v):
+                warnings.warn("a custom resampler cannot be saved; the loaded model refits with 'arclength'",
+                              stacklevel=2)
+                v = "arclength"
+            if k == "eta" and self.strict:
+                v = self.eta
+            out[k] = list(v) if isinstance(v, tuple) else v
+        out["dtype"] = str(self.dtype).removeprefix("torch.")
+        return out
+
+    def fitted_state(self) -> dict[str, Tensor]:
+        """Everything :meth:`fit` computed, as named tensors (for safetensors; see :mod:`tlfsd_torch.io`).
+
+        Keys: ``successful (M, T, n)``, ``failed (N, T, n)``, ``t (T,)``, ``mode_members (C, M)``
+        (bool), ``hazard (H, n)`` (if failed demos), ``tube2 ()``, and per encoded coordinate
+        ``{coord}.successful.{mean (C, T, n), cov (C, T, n, n), precision, n_components (C,)}`` and
+        ``{coord}.failed.{mean (T, n), cov, precision, n_components ()}`` (if failed demos).
+        Shapes are fixed by ``(M, N, C, T, n)``; :meth:`from_fitted_state` inverts it exactly.
+        """
+        self._check_fitted()
+        M = self.successful_.shape[0]
+        st: dict[str, Tensor] = {"successful": self.successful_, "failed": self.failed_, "t": self.t_,
+                                 "tube2": torch.tensor(self._tube2, dtype=self.dtype, device=self.device)}
+        mm = torch.zeros(len(self.encodings_), M, dtype=torch.bool, device=self.device)
+        for c, e in enumerate(self.encodings_):
+            mm[c, list(e.members)] = True
+        st["mode_members"] = mm
+        if self.hazard_ is not None:
+            st["hazard"] = self.hazard_
+        for coord in self.encoded_coordinates:
+            encs = self.coord_encodings_[coord]
+            if encs:
+                for f in ("mean", "cov", "precision"):
+                    st[f"{coord}.successful.{f}"] = torch.stack([getattr(e, f) for e in encs])
+                st[f"{coord}.successful.n_components"] = torch.tensor([e.n_components for e in encs],
+                                                                      device=self.device)
+            fe = self.coord_failed_[coord]
+            if fe is not None:
+                for f in ("mean", "cov", "precision"):
+                    st[f"{coord}.failed.{f}"] = getattr(fe, f)
+                st[f"{coord}.failed.n_components"] = torch.tensor(fe.n_components, device=self.device)
+        return {k: v.detach().contiguous() for k, v in st.items()}
+
+    @classmethod
+    def from_fitted_state(cls, hparams: dict, tensors: dict[str, Tensor], device: torch.device | str | None = None
+                          ) -> TLFSD:
+        """Rebuild a fitted model from :meth:`hyperparameters` and :meth:`fitted_state` (no refit).
+
+        Raises :class:`~tlfsd_torch.errors.InputError` naming what is missing or inconsistent.
+        """
+        h = dict(hparams)
+        dtype = getattr(torch, str(h.pop("dtype", "float64")))
+        for k in ("k_range", "coordinates", "alpha"):
+            if isinstance(h.get(k), list):
+                h[k] = tuple(h[k])
+        unknown = set(h) - set(cls._HPARAMS)
+        if unknown:
+            raise InputError(f"unknown hyperparameters {sorted(unknown)}; was this saved by a newer tlfsd_torch?")
+        model = cls(**h, dtype=dtype, device=device)
+        need = {"successful", "failed", "t", "mode_members", "tube2"}
+        missing = need - set(tensors)
+        if missing:
+            raise InputError(f"fitted state lacks {sorted(missing)}: not a TLFSD state")
+        dev = model.device
+
+        def get(k: str) -> Tensor:
+            v = tensors[k].to(dev)
+            return v.to(dtype) if v.is_floating_point() else v
+
+        S, F = get("successful"), get("failed")
+        if S.shape[-2:] != F.shape[-2:] or S.shape[-2] != model.n_points:
+            raise InputError(f"fitted state has demos of shape {tuple(S.shape)} / {tuple(F.shape)}, "
+                             f"inconsistent with n_points={model.n_points}")
+        model.successful_, model.failed_, model.t_ = S, F, get("t")
+        model.n_dims_ = int(S.shape[-1])
+        mm = get("mode_members").bool()
+        members = [tuple(torch.nonzero(row)[:, 0].tolist()) for row in mm]
+        model.coord_encodings_, model.coord_failed_ = {}, {}
+        for coord in model.encoded_coordinates:
+            encs = []
+            if S.shape[0]:
+                try:
+                    mean, cov, prec, ks = (get(f"{coord}.successful.{f}") for f in
+                                           ("mean", "cov", "precision", "n_components"))
+                except KeyError as e:
+                    raise InputError(f"fitted state lacks {e.args[0]!r} (coordinates={model.coordinates})") from None
+                encs = [Encoding(mean[c], cov[c], prec[c], members[c], int(ks[c])) for c in range(mean.shape[0])]
+            model.coord_encodings_[coord] = encs
+            if F.shape[0]:
+                mean, cov, prec, ks = (get(f"{coord}.failed.{f}") for f in ("mean", "cov", "precision",
+                                                                              "n_components"))
+                model.coord_failed_[coord] = Encoding(mean, cov, prec, tuple(range(F.shape[0])), int(ks))
+            else:
+                model.coord_failed_[coord] = None
+        model._set_cartesian_views()
+        model.hazard_ = get("hazard") if "hazard" in tensors else None
+        model._tube2 = float(get("tube2"))
+        model._plans = {}
+        model._penalty_ref = None
+        model._fitted = True
+        return model
 
     def _mode_candidates(self, S: Tensor) -> list[tuple[int, ...]]:
         """Clusters of successful demos (every node of an average-linkage dendrogram)."""
@@ -346,21 +543,26 @@ class TLFSD(nn.Module):
             raise NotFittedError("call fit(successful=..., failed=...) before using the model")
 
     # ------------------------------------------------------------------ public queries
-    def gmr(self, which: Literal["successful", "failed"] = "successful", mode: int = 0) -> tuple[Tensor, Tensor]:
+    def gmr(self, which: Literal["successful", "failed"] = "successful", mode: int = 0,
+            coordinate: Coordinate = "cartesian") -> tuple[Tensor, Tensor]:
         """GMR mean ``(T, n)`` and covariance ``(T, n, n)`` of a set at the model's phases.
 
         ``mode`` selects a mode of the successful set (``info["mode"]`` of a reproduction); mode 0
-        is the whole set.
+        is the whole set. ``coordinate`` selects the encoding of ``M X`` (one of
+        :attr:`encoded_coordinates`): means are in that coordinate's units (``G X``: data units per
+        step; ``L X``: the same, halved Laplacian).
         """
         self._check_fitted()
+        if coordinate not in self.coord_encodings_:
+            raise InputError(f"coordinate {coordinate!r} is not encoded; this model encodes {self.encoded_coordinates}")
         if which == "successful":
             if not self.encodings_:
                 raise InputError("the model was fitted without successful demonstrations")
-            e = self.encodings_[mode]
+            e = self.coord_encodings_[coordinate][mode]
         elif which == "failed":
             if self.failed_encoding_ is None:
                 raise InputError("the model was fitted without failed demonstrations")
-            e = self.failed_encoding_
+            e = self.coord_failed_[coordinate]
         else:
             raise InputError(f"which must be 'successful' or 'failed', got {which!r}")
         return e.mean.clone(), e.cov.clone()
@@ -372,52 +574,96 @@ class TLFSD(nn.Module):
         return [e.members for e in self.encodings_]
 
     # ------------------------------------------------------------------ the objective
-    def _lambda(self, c: int) -> float:
+    def _alpha_of(self, coordinate: str, alpha: Any = None) -> Any:
+        """Weight of a coordinate's term (``alpha`` overrides, e.g. a tensor that requires grad)."""
+        a = self.alpha if alpha is None else alpha
+        return a[self.coordinates.index(coordinate)] if coordinate in self.coordinates else 0.0
+
+    def _lambda(self, c: int, alpha: Any = None, smoothness: Any = None) -> Any:
+        """The elastic weight of mode ``c``: ``smoothness (T - 1)^2 alpha_C / s2``.
+
+        A float, or a tensor where ``alpha``/``smoothness`` are tensors (for gradients).
+        """
         if self.lam is not None:
             return float(self.lam)
         ref = self.encodings_[c] if self.encodings_ else self.failed_encoding_
         s2 = float(torch.diagonal(ref.cov, dim1=-2, dim2=-1).mean())
-        return self.smoothness * (self.n_points - 1) ** 2 / s2
+        sm = self.smoothness if smoothness is None else smoothness
+        aC = self._alpha_of("cartesian", alpha)
+        lam = sm * (self.n_points - 1) ** 2 / s2
+        # only ratios of the weights matter: the elastic term scales with the Cartesian one
+        return lam * aC / self._alpha_scale(alpha)
 
-    def _failed_weight(self, c: int | None, ref_line: Tensor | None = None) -> Tensor:
-        """The paper's local dissimilarity ``w_t = |m_s - m_f| / max_t |m_s - m_f|``, ``(T,)`` or ``(R, T)``."""
-        mf = self.failed_encoding_.mean
-        ms = self.encodings_[c].mean if c is not None else ref_line
+    def _alpha_scale(self, alpha: Any = None) -> Any:
+        """Normalisation of the weights (their sum)."""
+        a = self.alpha if alpha is None else alpha
+        if isinstance(a, Tensor):
+            return a.sum()
+        return float(sum(a))
+
+    def _failed_weight(self, c: int | None, ref_line: Tensor | None = None, coordinate: str = "cartesian") -> Tensor:
+        """The paper's local dissimilarity ``w_t = |m_s - m_f| / max_t |m_s - m_f|``, ``(T,)`` or ``(R, T)``.
+
+        Measured in ``coordinate`` (each coordinate's failed term uses its own dissimilarity).
+        """
+        mf = self.coord_failed_[coordinate].mean
+        if c is not None:
+            ms = self.coord_encodings_[coordinate][c].mean
+        else:
+            ms = stencil_apply(self._stencil(coordinate), ref_line)
         d = torch.linalg.vector_norm(ms - mf, dim=-1)
         return d / d.amax(-1, keepdim=True).clamp_min(torch.finfo(d.dtype).tiny)
 
-    def _terms(self, ref_line: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor, list[float], Tensor]:
+    def _terms(self, ref_line: Tensor | None = None, *, alpha: Any = None,
+               smoothness: Any = None) -> tuple[Tensor, Tensor, Tensor, Tensor, list, Tensor]:
         """Bands of every candidate: successful + elastic ``A, a`` and weighted failed ``F, f``.
 
-        Returns ``A (C, T, p+1, n, n)``, ``a (C, T, n)``, ``F``, ``f``, the lambdas and ``w (C, T)``.
-        With no successful set, ``C`` is the batch ``R`` of the reference lines.
+        Returns ``A (C, T, p+1, n, n)``, ``a (C, T, n)``, ``F``, ``f``, the lambdas and ``w (C, T)``
+        (the Cartesian dissimilarity). With no successful set, ``C`` is the batch ``R`` of the
+        reference lines. ``alpha`` and ``smoothness`` override the model's (tensors allowed: the
+        bands are then differentiable in them).
         """
-        T, n, p = self.n_points, self.n_dims_, 1
-        I = identity_stencil(T, dtype=self.dtype, device=self.device)
+        T, n, p = self.n_points, self.n_dims_, self._bandwidth
+        dt, dev = self.dtype, self.device
+        norm = self._alpha_scale(alpha)
+        C = len(self.encodings_) if self.encodings_ else ref_line.shape[0]
+        A = torch.zeros(C, T, p + 1, n, n, dtype=dt, device=dev)
+        a = torch.zeros(C, T, n, dtype=dt, device=dev)
+        F = torch.zeros_like(A)
+        f = torch.zeros_like(a)
+        for coord in self.coordinates:
+            wk = self._alpha_of(coord, alpha) / norm
+            if not isinstance(wk, Tensor) and wk == 0:
+                continue
+            st = self._stencil(coord)
+            if self.encodings_:
+                encs = self.coord_encodings_[coord]
+                Ak, ak = quadratic_band(st, torch.stack([e.precision for e in encs]),
+                                        torch.stack([e.mean for e in encs]), p=p)
+                A, a = A + wk * Ak, a + wk * ak
+            fe = self.coord_failed_[coord]
+            if fe is not None:
+                if self.encodings_:
+                    wt = torch.stack([self._failed_weight(c, coordinate=coord) for c in range(C)])
+                else:
+                    wt = self._failed_weight(None, ref_line, coordinate=coord)
+                Fk, fk = quadratic_band(st, fe.precision.expand(C, T, n, n), fe.mean.expand(C, T, n), wt, p=p)
+                F, f = F + wk * Fk, f + wk * fk
         if self.encodings_:
-            C = len(self.encodings_)
-            P = torch.stack([e.precision for e in self.encodings_])
-            m = torch.stack([e.mean for e in self.encodings_])
-            lams = [self._lambda(c) for c in range(C)]
-            A, a = quadratic_band(I, P, m, p=p)
-            A = A + elastic_band(T, n, torch.tensor(lams, dtype=self.dtype, device=self.device), p=p,
-                                 dtype=self.dtype, device=self.device)
-            w = (torch.stack([self._failed_weight(c) for c in range(C)]) if self.failed_encoding_ is not None
-                 else torch.zeros(C, T, dtype=self.dtype, device=self.device))
+            lams = [self._lambda(c, alpha, smoothness) for c in range(C)]
         else:
-            C = ref_line.shape[0]
-            lams = [self._lambda(0)] * C
-            A = elastic_band(T, n, torch.full((C,), lams[0], dtype=self.dtype, device=self.device), p=p,
-                             dtype=self.dtype, device=self.device)
-            a = torch.zeros(C, T, n, dtype=self.dtype, device=self.device)
-            w = self._failed_weight(None, ref_line)
+            lams = [self._lambda(0, alpha, smoothness)] * C
+        lam_t = torch.stack([torch.as_tensor(x, dtype=dt, device=dev) for x in lams])
+        A = A + elastic_band(T, n, lam_t, p=p, dtype=dt, device=dev)
         if self.failed_encoding_ is not None:
-            fe = self.failed_encoding_
-            F, f = quadratic_band(I, fe.precision.expand(C, T, n, n), fe.mean.expand(C, T, n), w, p=p)
+            w = (torch.stack([self._failed_weight(c) for c in range(C)]) if self.encodings_
+                 else self._failed_weight(None, ref_line))
         else:
-            F = torch.zeros_like(A)
-            f = torch.zeros_like(a)
-        return A, a, F, f, lams, w
+            w = torch.zeros(C, T, dtype=dt, device=dev)
+        if self._penalty_ref is None:
+            # the penalty is relative to the stiffest block of the data + elastic Hessian
+            self._penalty_ref = float(torch.linalg.eigvalsh(A[0, :, 0].detach()).amax())
+        return A, a, F, f, [float(x) for x in lams], w
 
     def _matrix(self, H: Tensor, cons: Constraints) -> Tensor:
         """Apply the constraint treatment to the matrix part."""
@@ -433,8 +679,12 @@ class TLFSD(nn.Module):
         return apply_penalty(H, h, cons.index, cons.value, self._penalty_weight())[1]
 
     def _penalty_weight(self) -> float:
-        ref = self.encodings_[0] if self.encodings_ else self.failed_encoding_
-        return self.penalty * float(torch.linalg.eigvalsh(ref.precision).amax())
+        """``1 / (2 rho)``: ``penalty`` times the largest eigenvalue of a diagonal Hessian block."""
+        if self._penalty_ref is None:
+            ref = None if self.encodings_ else torch.zeros(1, self.n_points, self.n_dims_, dtype=self.dtype,
+                                                           device=self.device)
+            self._terms(ref)
+        return self.penalty * self._penalty_ref
 
     def _critical_eta(self, A: Tensor, F: Tensor, cons: Constraints) -> Tensor:
         """Largest ``eta`` with ``A - eta F`` positive definite under the constraints, ``(C,)``.
@@ -865,7 +1115,9 @@ class TLFSD(nn.Module):
         """The TLFSD cost ``J(X)`` as a differentiable tensor.
 
         ``J = sum_t (x_t - m_s)^T P_s (x_t - m_s) - eta sum_t w_t (x_t - m_f)^T P_f (x_t - m_f)
-        + (lambda / 2) sum_t |x_t - x_{t-1}|^2`` (+ the penalty terms in ``"penalty"`` mode).
+        + (lambda / 2) sum_t |x_t - x_{t-1}|^2`` (+ the penalty terms in ``"penalty"`` mode); with
+        several coordinates, the first two terms are summed over them with weights
+        ``alpha_k / sum(alpha)``, ``x`` replaced by ``M_k X`` and ``w_t`` by its value in that coordinate.
         ``eta`` and ``mode`` default to what :meth:`reproduce` uses for these constraints.
 
         Parameters
@@ -890,18 +1142,21 @@ class TLFSD(nn.Module):
                 _, info = self.reproduce(constraints, return_info=True)
             eta = float(info["eta"]) if eta is None else eta
             mode = int(info["mode"]) if mode is None else mode
-        I = identity_stencil(T, dtype=self.dtype, device=self.device)
         lam = self._lambda(mode)
         J = 0.5 * lam * (torch.diff(Xt, dim=-2) ** 2).sum(dim=(-1, -2))
-        if self.encodings_:
-            e = self.encodings_[mode]
-            J = J + quadratic_value(I, e.precision, e.mean, Xt)
-            w = self._failed_weight(mode) if self.failed_encoding_ is not None else None
-        else:
-            w = self._failed_weight(None, self._reference_line(cons))[0]
-        if self.failed_encoding_ is not None and eta:
-            fe = self.failed_encoding_
-            J = J - eta * quadratic_value(I, fe.precision, fe.mean, Xt, w)
+        norm = self._alpha_scale()
+        for coord in self.coordinates:
+            wk = self._alpha_of(coord) / norm
+            st = self._stencil(coord)
+            if self.encodings_:
+                e = self.coord_encodings_[coord][mode]
+                J = J + wk * quadratic_value(st, e.precision, e.mean, Xt)
+                w = self._failed_weight(mode, coordinate=coord) if self.failed_encoding_ is not None else None
+            else:
+                w = self._failed_weight(None, self._reference_line(cons), coordinate=coord)[0]
+            if self.failed_encoding_ is not None and eta:
+                fe = self.coord_failed_[coord]
+                J = J - eta * wk * quadratic_value(st, fe.precision, fe.mean, Xt, w)
         if self.constraint_mode == "penalty" and cons.index.numel():
             J = J + self._penalty_weight() * ((Xt[..., cons.index, :] - cons.value[0]) ** 2).sum(dim=(-1, -2))
         return J
