@@ -32,7 +32,8 @@ def save_model(model: TLFSD, path: str | os.PathLike, *, metadata: dict[str, str
     """
     from safetensors.torch import save_file
 
-    tensors = {k: v.detach().cpu().contiguous() for k, v in model.fitted_state().items()}
+    # clone: safetensors refuses tensors that share storage (e.g. a view of the failed demos)
+    tensors = {k: v.detach().cpu().clone().contiguous() for k, v in model.fitted_state().items()}
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION, "hyperparameters": json.dumps(model.hyperparameters())}
     for k, v in (metadata or {}).items():
         if k in meta:

@@ -339,7 +339,9 @@ class TLFSD(nn.Module):
         if coordinate == "cartesian":
             return identity_stencil(T, dtype=self.dtype, device=self.device)
         if coordinate == "tangent":
-            return tangent_stencil(T, dtype=self.dtype, device=self.device)
+            # forward differences; the last row is the backward difference (not the paper's -x_{T-1}),
+            # so that the tangent term is translation-invariant like the others
+            return tangent_stencil(T, last="backward", dtype=self.dtype, device=self.device)
         return laplacian_stencil(T, halved=True, dtype=self.dtype, device=self.device)
 
     @property
@@ -663,7 +665,7 @@ class TLFSD(nn.Module):
         if self._penalty_ref is None:
             # the penalty is relative to the stiffest block of the data + elastic Hessian
             self._penalty_ref = float(torch.linalg.eigvalsh(A[0, :, 0].detach()).amax())
-        return A, a, F, f, [float(x) for x in lams], w
+        return A, a, F, f, [float(x.detach()) if isinstance(x, Tensor) else float(x) for x in lams], w
 
     def _matrix(self, H: Tensor, cons: Constraints) -> Tensor:
         """Apply the constraint treatment to the matrix part."""
@@ -723,14 +725,20 @@ class TLFSD(nn.Module):
                 break
         return torch.where(has_f, lo, torch.full_like(lo, math.inf))
 
-    def _plan(self, cons: Constraints, ref_line: Tensor | None = None) -> _Plan:
-        """Factorisations that depend on the constraint indices only; cached per index set."""
+    def _plan(self, cons: Constraints, ref_line: Tensor | None = None, overrides: dict | None = None) -> _Plan:
+        """Factorisations that depend on the constraint indices only; cached per index set.
+
+        ``overrides`` (``alpha``, ``smoothness``, ``failure_strength``; detached values) replace
+        the model's settings for this plan, which is then not cached.
+        """
         key = (cons.key, self.constraint_mode)
+        ov = overrides or {}
         # the plan depends on fitted buffers and constraint indices only; values enter the rhs
-        cacheable = ref_line is None
+        cacheable = ref_line is None and not ov
         if cacheable and key in self._plans:
             return self._plans[key]
-        A, a, F, f, lams, w = self._terms(ref_line)
+        A, a, F, f, lams, w = self._terms(ref_line, alpha=ov.get("alpha"), smoothness=ov.get("smoothness"))
+        fs_setting = ov.get("failure_strength", self.failure_strength)
         C = A.shape[0]
         if self.failed_encoding_ is None:
             eta_c = torch.full((C,), math.inf, dtype=self.dtype, device=self.device)
@@ -740,8 +748,8 @@ class TLFSD(nn.Module):
             if self.strict:
                 etas = torch.full((C, 1), float(self.eta), dtype=self.dtype, device=self.device)
             else:
-                if self.failure_strength is not None:
-                    fr = torch.tensor([self.failure_strength], dtype=self.dtype, device=self.device)
+                if fs_setting is not None:
+                    fr = torch.as_tensor(fs_setting, dtype=self.dtype, device=self.device).reshape(1)
                 elif not self.encodings_:
                     fr = torch.tensor([_FAILED_ONLY_FRACTION], dtype=self.dtype, device=self.device)
                 else:
@@ -797,7 +805,7 @@ class TLFSD(nn.Module):
             self._plans[key] = plan
         return plan
 
-    def _solve_constraints(self, constraints: dict | None):
+    def _solve_constraints(self, constraints: dict | None, overrides: dict | None = None):
         """Parse, plan and solve: ``(cons, plan, X (R, T, n), cidx (R,), gsel (R,))``.
 
         ``cidx`` is the mode and ``gsel`` the index into that mode's eta grid of each of the ``R``
@@ -814,7 +822,7 @@ class TLFSD(nn.Module):
                 raise ConstraintError("a model fitted on failed demos only needs at least one constraint, "
                                       "e.g. {0: start, -1: goal}")
             ref_line = self._reference_line(cons)
-        plan = self._plan(cons, ref_line)
+        plan = self._plan(cons, ref_line, overrides)
         C, G = plan.etas.shape
         ar = torch.arange(R, device=self.device)
         if ref_line is not None:
@@ -835,7 +843,8 @@ class TLFSD(nn.Module):
             Xout = self._affine(B0, BK, cidx, gsel, cv)
         return cons, plan, Xout, cidx, gsel
 
-    def reproduce(self, constraints: dict | None = None, *, return_info: bool = False):
+    def reproduce(self, constraints: dict | None = None, *, return_info: bool = False, alpha: Any = None,
+                  smoothness: Any = None, failure_strength: Any = None):
         """Reproduce a trajectory under point constraints.
 
         Parameters
@@ -851,6 +860,10 @@ class TLFSD(nn.Module):
             the solved objective: ``gmr("successful", mode=info["mode"])`` and ``gmr("failed")``),
             ``constraint_error`` (max distance to a constraint, data units), ``positive_definite``,
             ``time_s``. Batched calls give tensors of length ``B``.
+        alpha, smoothness, failure_strength : float or Tensor, optional
+            Override the model's settings for this call; tensors that require grad make the
+            reproduction differentiable in them (see :meth:`_reproduce_direct`). The result is
+            differentiable in the constraint values in every case.
 
         Returns
         -------
@@ -858,12 +871,19 @@ class TLFSD(nn.Module):
             ``(n_points, n)``, or ``(B, n_points, n)`` for batched constraints.
         """
         t0 = time.perf_counter()
-        cons, plan, Xout, cidx, gsel = self._solve_constraints(constraints)
-        R = cons.value.shape[0]
-        # the plan's candidate of each problem: its mode, or (failed-only) the problem itself
-        pidx = cidx if self.encodings_ else torch.arange(R, device=self.device)
-        eta_used = plan.etas[pidx, gsel]
-        eta_crit = plan.eta_critical[pidx]
+        given = {k: v for k, v in (("alpha", alpha), ("smoothness", smoothness),
+                                   ("failure_strength", failure_strength)) if v is not None}
+        if given:
+            cons, plan, Xout, cidx, gsel, eta_used, eta_crit = self._reproduce_direct(constraints, given)
+            R = cons.value.shape[0]
+            pidx = cidx if self.encodings_ else torch.arange(R, device=self.device)
+        else:
+            cons, plan, Xout, cidx, gsel = self._solve_constraints(constraints)
+            R = cons.value.shape[0]
+            # the plan's candidate of each problem: its mode, or (failed-only) the problem itself
+            pidx = cidx if self.encodings_ else torch.arange(R, device=self.device)
+            eta_used = plan.etas[pidx, gsel]
+            eta_crit = plan.eta_critical[pidx]
         if not torch.isfinite(Xout).all():
             raise FloatingPointError("non-finite reproduction; please report this with your data")
         if not cons.batched:
@@ -902,6 +922,95 @@ class TLFSD(nn.Module):
         }
         return Xout, info
 
+    def _reproduce_direct(self, constraints: dict | None, given: dict):
+        """The reproduction as a differentiable function of ``alpha``, ``smoothness``, ``failure_strength``.
+
+        The discrete choices (mode, and the divergence-budget fraction of ``eta*`` when no
+        ``failure_strength`` is given) are made exactly as :meth:`reproduce` makes them, on
+        detached values; the solution is then recomputed with autograd: bands, ``eta*`` (its
+        derivative is the generalised-eigenvalue one, ``d eta* = v^T (dA - eta* dF) v / v^T F v``
+        with ``v`` the critical mode, obtained here as the Rayleigh quotient ``v^T A v / v^T F v``
+        with ``v`` from inverse iteration on the factor at the certified ``eta*``; at an
+        eigenvector the quotient is stationary in ``v``, so detaching ``v`` is exact), the
+        factorisation and the banded solves. ``alpha``: ``(len(coordinates),)``; the others scalars.
+
+        Returns ``(cons, plan, X (R, T, n), cidx, gsel, eta (R,), eta* (R,))``.
+        """
+        def det(v):
+            return v.detach() if isinstance(v, Tensor) else v
+
+        dt, dev = self.dtype, self.device
+        alpha = given.get("alpha")
+        if alpha is not None:
+            alpha = torch.as_tensor(alpha, dtype=dt, device=dev) if not isinstance(alpha, Tensor) else alpha
+            if alpha.shape != (len(self.coordinates),) or not bool(torch.isfinite(alpha.detach()).all()) \
+                    or bool((alpha.detach() < 0).any()) or not bool((alpha.detach() > 0).any()):
+                raise InputError(f"alpha must be {len(self.coordinates)} finite non-negative weights (one per "
+                                 f"coordinate {self.coordinates}), not all zero; got {det(alpha)}")
+        sm = given.get("smoothness")
+        if sm is not None and not float(det(sm)) > 0:
+            raise InputError(f"smoothness must be positive, got {float(det(sm))}")
+        fs = given.get("failure_strength")
+        if fs is not None and not 0.0 <= float(det(fs)) < 1.0:
+            raise InputError(f"failure_strength must be in [0, 1), got {float(det(fs))}")
+        ov = {k: det(v) for k, v in (("alpha", alpha), ("smoothness", sm), ("failure_strength", fs)) if v is not None}
+        with torch.no_grad():
+            _, plan, _, cidx, gsel = self._solve_constraints(constraints, ov)
+        # parsed again outside no_grad: the values keep their graph
+        cons = parse_constraints(constraints, self.n_points, self.n_dims_, dtype=dt, device=dev)
+        R = cons.value.shape[0]
+        ref_line = self._reference_line(cons) if not self.encodings_ else None
+        pidx = cidx if self.encodings_ else torch.arange(R, device=dev)
+        A, a, F, f, _, _ = self._terms(ref_line, alpha=alpha, smoothness=sm)
+        A, a, F, f = A[pidx], a[pidx], F[pidx], f[pidx]
+        eta_c0 = plan.eta_critical[pidx]
+        finite = torch.isfinite(eta_c0)
+        if self.strict:
+            eta = torch.full((R,), float(self.eta), dtype=dt, device=dev)
+            eta_c = eta_c0
+        else:
+            eta_c = torch.where(finite, self._critical_eta_smooth(A, F, cons, eta_c0), eta_c0)
+            if fs is not None:
+                frac = torch.as_tensor(fs, dtype=dt, device=dev).expand(R)
+            else:
+                frac = torch.where(finite & (eta_c0 > 0), plan.etas[pidx, gsel] / eta_c0, torch.zeros_like(eta_c0))
+            eta = torch.where(finite, frac * torch.where(finite, eta_c, torch.zeros_like(eta_c)),
+                              torch.zeros_like(eta_c))
+            if self.eta is not None:
+                eta = eta.clamp(max=float(self.eta))
+        H = A - eta[:, None, None, None, None] * F
+        h = a - eta[:, None, None] * f
+        factor = banded_cholesky(self._matrix(H, cons))
+        if not bool(factor.ok.all()):
+            raise IndefiniteObjectiveError("internal: the differentiable solve did not factor below eta*",
+                                           eta_critical=float(eta_c0.min()))
+        ar = torch.arange(R, device=dev)
+        X = factor.solve(self._rhs(H, h, cons)[ar, :, :, ar])  # problem r with its own values
+        return cons, plan, X, cidx, gsel, eta, eta_c
+
+    def _critical_eta_smooth(self, A: Tensor, F: Tensor, cons: Constraints, eta0: Tensor) -> Tensor:
+        """``eta*`` of each ``(A_r, F_r)`` as a differentiable Rayleigh quotient, ``(R,)``.
+
+        ``eta0`` is the certified lower bound from :meth:`_critical_eta`; ``A - eta0 F`` is positive
+        definite and nearly singular along the critical generalised eigenvector ``v``, so a few
+        steps of inverse iteration with its factor converge to ``v`` at a rate ``~(eta* - eta0) /
+        eta*``. The quotient ``v^T A v / v^T F v`` is an upper bound of ``eta*`` accurate to second
+        order in the error of ``v`` and has the exact first-order derivative.
+        """
+        Ae = self._matrix(A, cons)
+        Fe = zero_pinned(F, cons.index) if self.constraint_mode == "exact" else F
+        with torch.no_grad():
+            fac = banded_cholesky(Ae.detach() - eta0[:, None, None, None, None] * Fe.detach())
+            v = torch.ones(A.shape[0], A.shape[1], A.shape[-1], dtype=A.dtype, device=A.device)
+            if self.constraint_mode == "exact" and cons.index.numel():
+                v[:, cons.index] = 0.0
+            for _ in range(4):
+                v = fac.solve(band_matvec(Fe.detach(), v))
+                v = v / v.flatten(1).norm(dim=-1)[:, None, None]
+        num = (v * band_matvec(Ae, v)).sum((-1, -2))
+        den = (v * band_matvec(Fe, v)).sum((-1, -2))
+        return num / den
+
     def _reference_line(self, cons: Constraints) -> Tensor:
         """Straight line between the first and last constraint, ``(R, T, n)`` (failed-only models)."""
         first, last = cons.value[:, 0], cons.value[:, -1]
@@ -937,7 +1046,7 @@ class TLFSD(nn.Module):
             def ok(g: Tensor) -> Tensor:
                 return ((affine(x["white0"], x["whiteK"], g) ** 2).sum(-1) <= allowed).all(-1)
         else:
-            c1 = torch.cat([torch.ones_like(cv[:, :1]), cv], -1)  # (R, 1 + k n)
+            c1 = torch.cat([cv.new_ones(cv.shape[0], 1), cv], -1)  # (R, 1 + k n); also with no constraints
 
             def ok(g: Tensor) -> Tensor:
                 D = torch.einsum("ra,rab,rb->r", c1, x["trust"][cidx, g], c1)

@@ -72,12 +72,26 @@ def identity_stencil(T: int, *, dtype=torch.float64, device=None) -> Stencil:
     return Stencil((0,), torch.ones(T, 1, dtype=dtype, device=device))
 
 
-def tangent_stencil(T: int, *, dtype=torch.float64, device=None) -> Stencil:
-    """The paper's tangent operator ``G``: forward differences, last row ``-x_{T-1}``."""
-    c = torch.zeros(T, 2, dtype=dtype, device=device)
-    c[:, 0] = -1.0
-    c[: T - 1, 1] = 1.0
-    return Stencil((0, 1), c)
+def tangent_stencil(T: int, *, last: str = "paper", dtype=torch.float64, device=None) -> Stencil:
+    """The tangent operator ``G``: forward differences ``x_{t+1} - x_t``.
+
+    ``last="paper"``: the paper's last row ``-x_{T-1}`` (invertible ``G``, but that row is a
+    position, so a cost on it is not translation-invariant). ``last="backward"``: the last row
+    repeats the backward difference ``x_{T-1} - x_{T-2}`` (translation-invariant; what the model's
+    tangent coordinate uses).
+    """
+    if last == "paper":
+        c = torch.zeros(T, 2, dtype=dtype, device=device)
+        c[:, 0] = -1.0
+        c[: T - 1, 1] = 1.0
+        return Stencil((0, 1), c)
+    if last == "backward":
+        c = torch.zeros(T, 3, dtype=dtype, device=device)
+        c[: T - 1, 1] = -1.0
+        c[: T - 1, 2] = 1.0
+        c[T - 1, 0], c[T - 1, 1] = -1.0, 1.0
+        return Stencil((-1, 0, 1), c)
+    raise ValueError(f"last must be 'paper' or 'backward', got {last!r}")
 
 
 def laplacian_stencil(T: int, *, halved: bool = True, dtype=torch.float64, device=None) -> Stencil:
@@ -150,7 +164,13 @@ def quadratic_band(st: Stencil, P: Tensor, m: Tensor, weight: Tensor | None = No
             cols_b = r + ob
             ok = ok_a & (cols_b >= 0) & (cols_b < T)
             j = oa - ob
-            Qb[..., cols_a[ok], j, :, :] += (ca[ok] * cb[ok])[:, None, None] * P[..., r[ok], :, :]
+            prod = ca[ok] * cb[ok]
+            if j > p:
+                # a stencil with wider offsets than its non-zero pattern (e.g. the backward last row)
+                if bool((prod != 0).any()):
+                    raise ValueError(f"stencil couples blocks {j} apart; the layout has bandwidth p={p}")
+                continue
+            Qb[..., cols_a[ok], j, :, :] += prod[:, None, None] * P[..., r[ok], :, :]
     return Qb, q
 
 

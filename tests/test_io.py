@@ -1,0 +1,71 @@
+"""Saving and loading fitted models (safetensors, no pickle): exact round trips and clear errors."""
+
+import json
+import struct
+
+import pytest
+import torch
+
+from tlfsd_torch import TLFSD
+from tlfsd_torch.errors import InputError
+from tlfsd_torch.io import load_model, read_metadata, save_model
+from tlfsd_torch.tasks import make_task
+
+
+@pytest.fixture(scope="module")
+def task():
+    return make_task("multimodal", 5, n=2)
+
+
+@pytest.mark.parametrize("kw,which", [({}, "both"), ({"coordinates": ("cartesian", "tangent", "laplacian"),
+                                                      "alpha": (0.1, 0.2, 0.7)}, "both"),
+                                      ({}, "successful"), ({}, "failed"),
+                                      ({"constraint_mode": "penalty", "budget": "tube"}, "both")])
+def test_round_trip_reproduces_exactly(task, tmp_path, kw, which):
+    succ = task.successful if which != "failed" else None
+    fail = task.failed if which != "successful" else None
+    m = TLFSD(n_points=40, **kw).fit(succ, fail)
+    path = tmp_path / "model.safetensors"
+    save_model(m, path, metadata={"dataset": "unit-test"})
+    m2 = load_model(path)
+    start = torch.as_tensor(task.constraints[0], dtype=torch.float64)
+    starts = start + torch.linspace(-0.1, 0.1, 5, dtype=torch.float64)[:, None] * float(start.norm() + 1)
+    goal = task.constraints[max(task.constraints)]
+    X1, i1 = m.reproduce({0: starts, -1: goal}, return_info=True)
+    X2, i2 = m2.reproduce({0: starts, -1: goal}, return_info=True)
+    assert torch.equal(X1, X2)
+    assert torch.equal(i1["eta"], i2["eta"]) and torch.equal(i1["mode"], i2["mode"])
+    assert m2.hyperparameters() == m.hyperparameters()
+    assert read_metadata(path)["dataset"] == "unit-test"
+    for k, v in m.fitted_state().items():
+        w = m2.fitted_state()[k]
+        assert torch.equal(v, w) or (v.isnan().all() and w.isnan().all()), k
+
+
+def test_file_is_safetensors_not_pickle(task, tmp_path):
+    m = TLFSD(n_points=30).fit(task.successful, task.failed)
+    path = tmp_path / "m.safetensors"
+    save_model(m, path)
+    raw = path.read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8:8 + n])  # a plain JSON header, then raw tensor bytes
+    assert "successful" in header and header["__metadata__"]["format"] == "tlfsd_torch.TLFSD"
+    assert b"\x80\x04" not in raw[:2] and not raw.startswith(b"PK")  # no pickle protocol / zip archive
+
+
+def test_errors(tmp_path, task):
+    with pytest.raises(FileNotFoundError):
+        load_model(tmp_path / "missing.safetensors")
+    from safetensors.torch import save_file
+
+    other = tmp_path / "other.safetensors"
+    save_file({"x": torch.zeros(2)}, str(other))
+    with pytest.raises(InputError, match="not a tlfsd_torch model"):
+        load_model(other)
+    m = TLFSD(n_points=30).fit(task.successful, task.failed)
+    st = m.fitted_state()
+    del st["cartesian.successful.mean"]
+    with pytest.raises(InputError):
+        TLFSD.from_fitted_state(m.hyperparameters(), st)
+    with pytest.raises(InputError, match="unknown hyperparameters"):
+        TLFSD.from_fitted_state({**m.hyperparameters(), "bogus": 1}, m.fitted_state())

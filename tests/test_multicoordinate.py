@@ -1,0 +1,158 @@
+"""Multi-coordinate TLFSD (paper Sec. V): assembly, optimality, invariances, and the paper's Fig. 6 data."""
+
+import math
+
+import pytest
+import torch
+
+from tlfsd_torch import TLFSD
+from tlfsd_torch.errors import InputError
+from tlfsd_torch.objective import stencil_apply, tangent_stencil
+from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.tasks import make_task
+from tlfsd_torch.tuning import crv_to_set, failed_distance, tune
+
+ALL = ("cartesian", "tangent", "laplacian")
+
+
+@pytest.fixture(scope="module")
+def task():
+    return make_task("multimodal", 3, n=2)
+
+
+@pytest.fixture(scope="module")
+def model(task):
+    return TLFSD(n_points=40, coordinates=ALL, alpha=(0.2, 0.3, 0.5)).fit(task.successful, task.failed)
+
+
+def free_grad(model, X, cons):
+    X = X.clone().requires_grad_(True)
+    J = model.objective(X, cons)
+    (g,) = torch.autograd.grad(J, X)
+    mask = torch.ones(X.shape[0], dtype=torch.bool)
+    mask[[i % X.shape[0] for i in cons]] = False
+    return g[mask]
+
+
+def test_bandwidth_two_with_laplacian(model):
+    assert model._bandwidth == 2
+    assert TLFSD(coordinates=("cartesian", "tangent"))._bandwidth == 1
+
+
+def test_reproduction_is_the_stationary_point_of_the_objective(model, task):
+    # objective() evaluates J directly (stencils applied to X); reproduce() solves the assembled
+    # banded system: the gradient of the first at the solution of the second must vanish
+    X = model.reproduce(task.constraints)
+    g = free_grad(model, X, task.constraints)
+    J0 = model.objective(X, task.constraints)
+    assert float(g.abs().max()) < 1e-8 * max(1.0, float(J0.abs()))
+    # and it is a minimum: random free perturbations increase J
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        D = torch.randn(X.shape, generator=gen, dtype=X.dtype) * 0.01 * float(X.std())
+        D[[0, -1]] = 0
+        assert float(model.objective(X + D, task.constraints)) > float(J0)
+
+
+def test_alpha_scale_does_not_matter(task, model):
+    m2 = TLFSD(n_points=40, coordinates=ALL, alpha=(2.0, 3.0, 5.0)).fit(task.successful, task.failed)
+    X1, X2 = model.reproduce(task.constraints), m2.reproduce(task.constraints)
+    assert torch.allclose(X1, X2, rtol=0, atol=1e-9 * float(X1.abs().max()))
+
+
+def test_equivariance_rotation_scale_translation(task, model):
+    th = 0.7
+    R = torch.tensor([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]], dtype=torch.float64)
+    s, b = 3.5, torch.tensor([10.0, -4.0], dtype=torch.float64)
+
+    def tf(x):
+        return s * torch.as_tensor(x, dtype=torch.float64) @ R.T + b
+
+    m2 = TLFSD(n_points=40, coordinates=ALL, alpha=(0.2, 0.3, 0.5)).fit(
+        [tf(d) for d in task.successful], [tf(d) for d in task.failed])
+    X1 = model.reproduce(task.constraints)
+    X2 = m2.reproduce({k: tf(v) for k, v in task.constraints.items()})
+    assert torch.allclose(tf(X1), X2, atol=1e-6 * s * float(X1.abs().max()))
+
+
+def test_batch_equals_loop_and_penalty_close_to_exact(task, model):
+    gen = torch.Generator().manual_seed(1)
+    start = torch.as_tensor(task.constraints[0], dtype=torch.float64)
+    starts = start + 0.05 * torch.randn(4, 2, generator=gen, dtype=torch.float64) * float(start.norm() + 1)
+    goal = task.constraints[-1] if -1 in task.constraints else task.constraints[max(task.constraints)]
+    Xb = model.reproduce({0: starts, -1: goal})
+    for i in range(4):
+        assert torch.allclose(Xb[i], model.reproduce({0: starts[i], -1: goal}), atol=1e-10)
+    mp = TLFSD(n_points=40, coordinates=ALL, alpha=(0.2, 0.3, 0.5), constraint_mode="penalty", failure_strength=0.5
+               ).fit(task.successful, task.failed)
+    me = TLFSD(n_points=40, coordinates=ALL, alpha=(0.2, 0.3, 0.5), failure_strength=0.5
+               ).fit(task.successful, task.failed)
+    Xp, Xe = mp.reproduce(task.constraints), me.reproduce(task.constraints)
+    assert float((Xp - Xe).abs().max()) < 1e-3 * float(Xe.abs().max())
+
+
+def test_sample_covariance_matches_the_objective_hessian(task):
+    m = TLFSD(n_points=12, coordinates=ALL, alpha=(0.2, 0.3, 0.5), failure_strength=0.5).fit(task.successful,
+                                                                                          task.failed)
+    cons = {0: task.constraints[0], -1: task.constraints[max(task.constraints)]}
+    mean, cov = m.trajectory_distribution(cons)
+    # J = X^T Q X - 2 q^T X: the Gaussian exp(-J / 2) has covariance Q^{-1} = 2 (d2J/dX2)^{-1} on free points
+    Hs = torch.autograd.functional.hessian(lambda x: m.objective(x.reshape(12, 2), cons), mean.reshape(-1))
+    free = torch.ones(12, 2, dtype=torch.bool)
+    free[[0, -1]] = False
+    free = free.reshape(-1)
+    ref = 2 * torch.linalg.inv(Hs[free][:, free])
+    assert torch.allclose(cov[free][:, free], ref, rtol=1e-7, atol=1e-12 * float(ref.abs().max()))
+
+
+def test_bad_coordinates_and_alpha():
+    with pytest.raises(InputError):
+        TLFSD(coordinates=("cartesian", "polar"))
+    with pytest.raises(InputError):
+        TLFSD(coordinates=ALL, alpha=(1.0, 2.0))
+    with pytest.raises(InputError):
+        TLFSD(coordinates=ALL, alpha=(0.0, 1.0, 1.0))  # smoothness is relative to the Cartesian term
+    with pytest.raises(InputError):
+        TLFSD(coordinates=("tangent", "laplacian"))
+    TLFSD(coordinates=("tangent", "laplacian"), lam=10.0)
+
+
+def test_gmr_per_coordinate(model, task):
+    m, c = model.gmr("successful", coordinate="tangent")
+    assert m.shape == (40, 2) and c.shape == (40, 2, 2)
+    with pytest.raises(InputError):
+        TLFSD(n_points=40).fit(task.successful, task.failed).gmr(coordinate="laplacian")
+
+
+# --------------------------------------------------------------------------- paper Fig. 6 data
+@pytest.fixture(scope="module")
+def fig6():
+    if find_data_dir() is None:
+        pytest.skip("../shared/data not found (set TLFSD_DATA): the paper's multicoordinate_2d set is needed")
+    d = load_paper_data("multicoordinate_2d")
+    return d, torch.tensor(d.successful), torch.tensor(d.failed)
+
+
+def _scores(X, S, F):
+    G = tangent_stencil(X.shape[0], last="backward")
+    tan = float((stencil_apply(G, X[None]) - stencil_apply(G, S)).norm(dim=-1).mean())
+    return crv_to_set(X, S), tan, float(failed_distance(X, F))
+
+
+def test_fig6_multicoordinate_beats_cartesian_and_tuning_beats_paper_alpha(fig6):
+    d, S, F = fig6
+    cart = TLFSD(resample="time").fit(S, F)
+    Xc, ic = cart.reproduce(d.constraints, return_info=True)
+    mc = TLFSD(resample="time", coordinates=ALL, alpha=(0.001, 0.009, 0.99)).fit(S, F)
+    Xm, im = mc.reproduce(d.constraints, return_info=True)
+    assert float(ic["constraint_error"]) < 1e-9 and float(im["constraint_error"]) < 1e-9
+    crv_c, tan_c, fd_c = _scores(Xc, S, F)
+    crv_m, tan_m, fd_m = _scores(Xm, S, F)
+    assert crv_m < crv_c and tan_m < tan_c and fd_m >= fd_c
+    res = tune(mc, d.constraints, params=("alpha", "smoothness"), steps=40, lr=0.2)
+    res.apply(mc)
+    Xt, it = mc.reproduce(d.constraints, return_info=True)
+    crv_t, tan_t, fd_t = _scores(Xt, S, F)
+    assert float(it["constraint_error"]) < 1e-9
+    assert res.loss <= res.initial_loss
+    assert crv_t <= crv_m and tan_t <= tan_m and fd_t >= fd_c
