@@ -5,9 +5,12 @@ end, labels the reproduction automatically (failed when any point lies in the ob
 grown by its ``success_margin``; the obstacle is never shown to the model), adds it to the failed
 set, refits and repeats. Writes ``out/iterate_from_failure.png``.
 
-The library's default failure weight for failed-only models (0.9 eta*) does not clear this
-obstacle (its reproductions stay on the straight line through it); ``failure_strength=0.99``
-does, in two iterations. Both runs are printed.
+Settings: the paper's for this experiment where they carry over (8 GMM components; the demo is
+already the paper's 75-point spline, so it is indexed by time, not re-sampled by arc length) and
+``failure_strength=0.8`` (``eta = 0.8 eta*``; the paper's ``eta = 1`` has no minimum here). The
+library's defaults (BIC, arc length, 0.9 eta*) are printed for comparison: they do not clear the
+obstacle within 5 iterations, because each failed reproduction lies near the straight line and
+pulls the failed mean towards it, which weakens the repulsion (see the README's status section).
 """
 
 from __future__ import annotations
@@ -29,18 +32,25 @@ def obstacle_box(meta: dict, grow: bool = True) -> Box:
     return Box(center=c, half_extents=[o["width"] / 2 + m, o["height"] / 2 + m], rotation=np.eye(2))
 
 
-def run(failure_strength: float | None = 0.99, max_iterations: int = 5, verbose: bool = True):
-    """Run the refinement on the paper data; returns ``(history, data, box)``."""
+PAPER_SETTINGS = {"n_components": 8, "resample": "time", "failure_strength": 0.8}
+
+
+def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = True):
+    """Run the refinement on the paper data with ``TLFSD(n_points=75, **settings)``.
+
+    ``settings`` defaults to :data:`PAPER_SETTINGS`. Returns ``(history, data, box)``.
+    """
+    settings = PAPER_SETTINGS if settings is None else settings
     d = load_paper_data("iterate_from_failure_2d")
     box = obstacle_box(d.meta)
 
     def label(X) -> bool:
         return not bool(box.contains(X.detach().cpu().numpy()).any())
 
-    model = TLFSD(n_points=75, failure_strength=failure_strength)
+    model = TLFSD(n_points=75, **settings)
     hist = model.refine(d.constraints, label, max_iterations=max_iterations, failed=d.failed)
     if verbose:
-        print(f"TLFSD(n_points=75, failure_strength={failure_strength})")
+        print(f"TLFSD({', '.join(['n_points=75'] + [f'{k}={v!r}' for k, v in settings.items()])})")
         print(f"{'iteration':>9} {'label':>8} {'points inside':>14} {'constraint error':>17}")
         for s in hist.steps:
             X = s.trajectory.detach().cpu().numpy()
@@ -62,8 +72,8 @@ def main() -> int:
 
     from tlfsd_torch.plotting import draw_box_2d
 
-    run(failure_strength=None)  # the default failure weight, for comparison
-    hist, d, _ = run(failure_strength=0.99)
+    run(settings={})  # the library's defaults, for comparison
+    hist, d, _ = run()
     o = d.meta["obstacle"]
     fig, ax = plt.subplots(figsize=(7, 5))
     draw_box_2d(ax, (o["x_min"], o["y_min"], o["width"], o["height"]), label="obstacle (hidden)")

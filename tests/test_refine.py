@@ -122,8 +122,12 @@ def test_paper_iterate_from_failure():
     spec = importlib.util.spec_from_file_location("iterate_from_failure", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    hist, d, box = mod.run(failure_strength=0.99, verbose=False)
-    assert hist.succeeded and hist.n_iterations <= 3
+    hist, d, box = mod.run(verbose=False)  # the paper's settings (8 components, time-indexed), 0.8 eta*
+    assert hist.succeeded and hist.n_iterations <= 3  # the paper needs 3
+    # every reproduction stays in the scene: no excursion beyond twice the failed demo's extent
+    extent = np.ptp(d.failed[0], axis=0).max()
+    for s in hist.steps:
+        assert np.abs(s.trajectory.numpy() - d.failed[0].mean(0)).max() < 2 * extent
     for s in hist.steps:  # every intermediate reproduction meets the start and end constraints
         for i, v in d.constraints.items():
             assert np.linalg.norm(s.trajectory[i].numpy() - v) < 1e-9
