@@ -23,6 +23,15 @@ from .model import TLFSD, Encoding
 
 __version__ = "0.1.0"
 
+# Importing the package registers the Gymnasium environments (tlfsd_torch/PointReach2D-v0, ...) where
+# gymnasium is installed; the core never needs it.
+import importlib.util as _ilu  # noqa: E402
+
+if _ilu.find_spec("gymnasium") is not None:
+    from .envs import register_envs as _register_envs  # noqa: E402
+
+    _register_envs()
+
 __all__ = [
     "TLFSD",
     "Encoding",
