@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[all]"
 	@touch $(STAMP)
 
+# one torch thread: on small shared machines (2 cores) torch's default threading makes the suite
+# 10x slower and erratic; the tests check correctness, benchmarks measure speed
 test: $(STAMP)
-	$(PY) -m pytest
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m pytest
 
 demo: $(STAMP)
 	$(PY) -m tlfsd_torch demo
