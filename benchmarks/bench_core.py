@@ -12,9 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,21 +21,11 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _timing import timeit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
 from tlfsd_torch import TLFSD  # noqa: E402
 from tlfsd_torch.solver import banded_cholesky  # noqa: E402
 from tlfsd_torch.tasks import make_task  # noqa: E402
-
-
-def timeit(fn, repeats: int, warmup: int = 2) -> float:
-    """Median wall time of ``fn()`` in milliseconds."""
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(ts)
 
 
 def random_spd_band(B: int, T: int, n: int, seed: int = 0) -> torch.Tensor:

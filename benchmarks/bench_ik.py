@@ -13,9 +13,7 @@ import argparse
 import json
 import math
 import platform
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -24,22 +22,12 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _timing import timeit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
 from tlfsd_torch.kinematics import UR5E_DH, UR5e, dh_transform, time_parameterize, urdf_text  # noqa: E402
 from tlfsd_torch.paper_data import find_data_dir, load_paper_data  # noqa: E402
 
 BUDGET_MS = 100.0  # the issue's bound for a 200-point path
-
-
-def timeit(fn, repeats: int, warmup: int = 2) -> float:
-    """Median wall time of ``fn()`` in milliseconds."""
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(ts)
 
 
 def synthetic_path(T: int, B: int | None = None, seed: int = 0) -> torch.Tensor:

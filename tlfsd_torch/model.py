@@ -116,6 +116,15 @@ class _Plan:
     extra: dict = field(default_factory=dict)
 
 
+def _check_alpha(alpha: Any, coordinates: tuple[str, ...]) -> tuple[float, ...]:
+    """One finite non-negative weight per coordinate, not all zero, as floats (else :class:`InputError`)."""
+    vals = tuple(float(a) for a in (alpha.detach().reshape(-1).tolist() if isinstance(alpha, Tensor) else alpha))
+    if len(vals) != len(coordinates) or not all(math.isfinite(a) and a >= 0 for a in vals) or not any(vals):
+        raise InputError(f"alpha must give one finite non-negative weight per coordinate {coordinates}, not all "
+                         f"zero; got {vals!r}")
+    return vals
+
+
 class TLFSD(nn.Module):
     """Learn a trajectory from successful and failed demonstrations.
 
@@ -211,12 +220,7 @@ class TLFSD(nn.Module):
         bad = [c for c in coordinates if c not in COORDINATES]
         if bad or not coordinates or len(set(coordinates)) != len(coordinates):
             raise InputError(f"coordinates must be distinct names among {COORDINATES}, got {coordinates!r}")
-        if alpha is None:
-            alpha = (1.0,) * len(coordinates)
-        alpha = tuple(float(a) for a in (alpha.tolist() if isinstance(alpha, Tensor) else alpha))
-        if len(alpha) != len(coordinates) or not all(math.isfinite(a) and a >= 0 for a in alpha) or not any(alpha):
-            raise InputError(f"alpha must give one non-negative weight per coordinate {coordinates}, not all zero; "
-                             f"got {alpha!r}")
+        alpha = _check_alpha((1.0,) * len(coordinates) if alpha is None else alpha, coordinates)
         if lam is None and "cartesian" in coordinates and alpha[coordinates.index("cartesian")] == 0:
             raise InputError("alpha_cartesian = 0 leaves the scale-free smoothness undefined (it is relative to the "
                              "Cartesian term); give a small positive weight or an explicit lam=")
@@ -324,8 +328,7 @@ class TLFSD(nn.Module):
             self._tube2 = float(torch.einsum("mti,tij,mtj->mt", r, e.precision, r).amax())
         else:
             self._tube2 = math.nan
-        self._plans = {}
-        self._penalty_ref = None
+        self._clear_caches()
         self._fitted = True
         return self
 
@@ -349,6 +352,11 @@ class TLFSD(nn.Module):
         """Block bandwidth of the Hessian: 2 with the Laplacian term (``L^T P L``), else 1."""
         return 2 if "laplacian" in self.coordinates else 1
 
+    def _clear_caches(self) -> None:
+        """Forget what depends on the settings (plans, penalty scale); call after changing them."""
+        self._plans = {}
+        self._penalty_ref = None
+
     def _set_cartesian_views(self) -> None:
         self.encodings_ = self.coord_encodings_["cartesian"]
         self.failed_encoding_ = self.coord_failed_["cartesian"]
@@ -362,8 +370,8 @@ class TLFSD(nn.Module):
     def hyperparameters(self) -> dict:
         """The constructor arguments, JSON-serialisable (``TLFSD(**model.hyperparameters())``).
 
-        A custom resampler callable cannot be serialised: it is recorded as ``None`` (the
-        default, arc length) with a warning; reproductions of a saved model do not depend on it.
+        A custom resampler callable cannot be serialised: it is recorded as ``"arclength"`` (the
+        default) with a warning; reproductions of a saved model do not depend on it.
         """
         out = {}
         for k in self._HPARAMS:
@@ -372,8 +380,6 @@ class TLFSD(nn.Module):
                 warnings.warn("a custom resampler cannot be saved; the loaded model refits with 'arclength'",
                               stacklevel=2)
                 v = "arclength"
-            if k == "eta" and self.strict:
-                v = self.eta
             out[k] = list(v) if isinstance(v, tuple) else v
         out["dtype"] = str(self.dtype).removeprefix("torch.")
         return out
@@ -465,8 +471,7 @@ class TLFSD(nn.Module):
         model._set_cartesian_views()
         model.hazard_ = get("hazard") if "hazard" in tensors else None
         model._tube2 = float(get("tube2"))
-        model._plans = {}
-        model._penalty_ref = None
+        model._clear_caches()
         model._fitted = True
         return model
 
@@ -616,6 +621,12 @@ class TLFSD(nn.Module):
         d = torch.linalg.vector_norm(ms - mf, dim=-1)
         return d / d.amax(-1, keepdim=True).clamp_min(torch.finfo(d.dtype).tiny)
 
+    def _failed_weights(self, C: int, ref_line: Tensor | None, coordinate: str) -> Tensor:
+        """``w_t`` of every candidate, ``(C, T)``: per mode, or per reference line (failed only)."""
+        if self.encodings_:
+            return torch.stack([self._failed_weight(c, coordinate=coordinate) for c in range(C)])
+        return self._failed_weight(None, ref_line, coordinate=coordinate)
+
     def _terms(self, ref_line: Tensor | None = None, *, alpha: Any = None,
                smoothness: Any = None) -> tuple[Tensor, Tensor, Tensor, Tensor, list, Tensor]:
         """Bands of every candidate: successful + elastic ``A, a`` and weighted failed ``F, f``.
@@ -633,6 +644,7 @@ class TLFSD(nn.Module):
         a = torch.zeros(C, T, n, dtype=dt, device=dev)
         F = torch.zeros_like(A)
         f = torch.zeros_like(a)
+        ws: dict[str, Tensor] = {}  # each coordinate's failed-term weights w_t
         for coord in self.coordinates:
             wk = self._alpha_of(coord, alpha) / norm
             if not isinstance(wk, Tensor) and wk == 0:
@@ -645,10 +657,7 @@ class TLFSD(nn.Module):
                 A, a = A + wk * Ak, a + wk * ak
             fe = self.coord_failed_[coord]
             if fe is not None:
-                if self.encodings_:
-                    wt = torch.stack([self._failed_weight(c, coordinate=coord) for c in range(C)])
-                else:
-                    wt = self._failed_weight(None, ref_line, coordinate=coord)
+                ws[coord] = wt = self._failed_weights(C, ref_line, coord)
                 Fk, fk = quadratic_band(st, fe.precision.expand(C, T, n, n), fe.mean.expand(C, T, n), wt, p=p)
                 F, f = F + wk * Fk, f + wk * fk
         if self.encodings_:
@@ -658,12 +667,12 @@ class TLFSD(nn.Module):
         lam_t = torch.stack([torch.as_tensor(x, dtype=dt, device=dev) for x in lams])
         A = A + elastic_band(T, n, lam_t, p=p, dtype=dt, device=dev)
         if self.failed_encoding_ is not None:
-            w = (torch.stack([self._failed_weight(c) for c in range(C)]) if self.encodings_
-                 else self._failed_weight(None, ref_line))
+            w = ws["cartesian"] if "cartesian" in ws else self._failed_weights(C, ref_line, "cartesian")
         else:
             w = torch.zeros(C, T, dtype=dt, device=dev)
-        if self._penalty_ref is None:
-            # the penalty is relative to the stiffest block of the data + elastic Hessian
+        if self._penalty_ref is None and alpha is None and smoothness is None:
+            # the penalty is relative to the stiffest block of the model's own data + elastic Hessian
+            # (not of an override's, so that it does not depend on which call came first)
             self._penalty_ref = float(torch.linalg.eigvalsh(A[0, :, 0].detach()).amax())
         return A, a, F, f, [float(x.detach()) if isinstance(x, Tensor) else float(x) for x in lams], w
 
@@ -943,10 +952,10 @@ class TLFSD(nn.Module):
         alpha = given.get("alpha")
         if alpha is not None:
             alpha = torch.as_tensor(alpha, dtype=dt, device=dev) if not isinstance(alpha, Tensor) else alpha
-            if alpha.shape != (len(self.coordinates),) or not bool(torch.isfinite(alpha.detach()).all()) \
-                    or bool((alpha.detach() < 0).any()) or not bool((alpha.detach() > 0).any()):
-                raise InputError(f"alpha must be {len(self.coordinates)} finite non-negative weights (one per "
-                                 f"coordinate {self.coordinates}), not all zero; got {det(alpha)}")
+            if alpha.ndim != 1:
+                raise InputError(f"alpha must be a 1-D tensor of {len(self.coordinates)} weights, got shape "
+                                 f"{tuple(alpha.shape)}")
+            _check_alpha(alpha, self.coordinates)
         sm = given.get("smoothness")
         if sm is not None and not float(det(sm)) > 0:
             raise InputError(f"smoothness must be positive, got {float(det(sm))}")

@@ -110,8 +110,7 @@ class TuningResult:
         model.smoothness = float(self.smoothness)
         if self.failure_strength is not None:
             model.failure_strength = float(self.failure_strength)
-        model._plans = {}
-        model._penalty_ref = None
+        model._clear_caches()
         return model
 
     def plot(self, ax=None):
@@ -187,6 +186,8 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
     theta_f = torch.tensor(math.log(fs0 / (1 - fs0)), dtype=dt, device=dev).requires_grad_("failure_strength" in params)
 
     if metric is None:
+        if model.successful_.shape[0] == 0:
+            raise InputError("the default metric needs successful demonstrations; pass metric=")
         with torch.no_grad():
             ref_alpha = torch.tensor([1.0 if c == "cartesian" else 0.0 for c in model.coordinates], dtype=dt,
                                      device=dev)
@@ -195,9 +196,7 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
             d_ref = float(failed_distance(Xc, model.failed_)) if Xc is not None and model.failed_.shape[0] else None
 
         def metric_fn(X: Tensor, members: Any) -> tuple[Tensor, bool]:
-            S = model.successful_[list(members)] if model.successful_.shape[0] else model.failed_[:0]
-            if S.shape[0] == 0:
-                raise InputError("the default metric needs successful demonstrations; pass metric=")
+            S = model.successful_[list(members)]
             # an iterate that comes closer to the failed set than the Cartesian-only one is not kept
             ok = d_ref is None or float(failed_distance(X.detach(), model.failed_)) >= d_ref
             return similarity_loss(X, S, model.failed_, failed_reference=d_ref), ok
@@ -219,7 +218,7 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
               if p in params]
     opt = torch.optim.Adam(leaves, lr=lr)
     history: list[dict] = []
-    best: tuple[float, dict] | None = None
+    best: dict | None = None
     it = range(steps + 1)
     if progress:
         from tqdm.auto import tqdm
@@ -239,21 +238,21 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
                "feasible": feasible}
         history.append(rec)
         # best feasible iterate (the initial one counts even if infeasible, as a fallback)
-        if best is None or (feasible and (rec["loss"] < best[0] or not best[1]["feasible"])):
-            best = (rec["loss"], rec)
+        if best is None or (feasible and (rec["loss"] < best["loss"] or not best["feasible"])):
+            best = rec
         if step == steps:
             break
         opt.zero_grad()
         loss.backward()
         opt.step()
-    b = best[1]
+    b = best
     return TuningResult(alpha=b["alpha"], smoothness=b["smoothness"], failure_strength=b["failure_strength"],
                         loss=b["loss"], initial_loss=history[0]["loss"], history=history)
 
 
 def crv_to_set(X: Tensor, demos: Tensor) -> float:
     """Mean curvature difference (:func:`tlfsd_torch.metrics.curvature_difference`) to each demo."""
-    return float(torch.stack([curvature_difference(X, d) for d in demos]).mean())
+    return float(curvature_difference(X, demos).mean())
 
 
 
