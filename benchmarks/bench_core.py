@@ -25,7 +25,7 @@ from _timing import timeit  # noqa: E402  (benchmarks/ is on sys.path when run a
 
 from tlfsd_torch import TLFSD  # noqa: E402
 from tlfsd_torch.solver import banded_cholesky  # noqa: E402
-from tlfsd_torch.tasks import make_task  # noqa: E402
+from tlfsd_torch.testing import make_task  # noqa: E402
 
 
 def random_spd_band(B: int, T: int, n: int, seed: int = 0) -> torch.Tensor:
@@ -118,7 +118,7 @@ def main() -> None:
     mtask = make_task("multimodal", seed=3, n=3)
     mm = TLFSD(n_points=100).fit(mtask.successful, mtask.failed)
     mm.reproduce(mtask.constraints)
-    add(f"reproduce, T=100 n=3, multimodal ({len(mm.encodings_)} modes)",
+    add(f"reproduce, T=100 n=3, multimodal ({len(mm.modes_)} modes)",
         timeit(lambda: mm.reproduce(mtask.constraints), R), target=2.0)
     fixed = TLFSD(n_points=100, failure_strength=0.5).fit(task.successful, task.failed)
     fixed.reproduce(cons)
@@ -163,7 +163,7 @@ def main() -> None:
     # --- GMM BIC sweep K=1..8 on 4 demos x 100 points (t, x, y, z)
     from sklearn.mixture import GaussianMixture
 
-    from tlfsd_torch.gmm import fit_gmm
+    from tlfsd_torch.mixture import fit_gmm
 
     S = TLFSD(n_points=100).fit(task.successful[:4] if len(task.successful) >= 4 else task.successful * 2, None)
     demos = S.successful_[:4]

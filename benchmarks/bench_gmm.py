@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tlfsd_torch.gmm import fit_gmm, select_n_components
+from tlfsd_torch.mixture import fit_gmm, select_n_components
 
 
 def make_data(seed: int = 0, n_demos: int = 4, T: int = 100) -> np.ndarray:

@@ -21,8 +21,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
-import tlfsd_torch.solver as solver
-from tlfsd_torch.solver import _super_blocks, banded_cholesky
+from tlfsd_torch.solver import banded_cholesky, force_path, super_blocks
 
 F64 = torch.float64
 
@@ -64,7 +63,7 @@ def naive_loop_solve(Hb: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     T, p1, n, _ = Hb.shape
     p = max(p1 - 1, 1)
     N = -(-T // p)
-    D, L = _super_blocks(Hb[None], T, p1 - 1, n, N)
+    D, L = super_blocks(Hb[None], T, p1 - 1, n, N)
     D, L = D[0], L[0]
     m = D.shape[-1]
     bb = torch.cat([b, b.new_zeros(N * p - T, n)]).reshape(N, m, 1)
@@ -93,11 +92,8 @@ def ours(Hb, b):
 
 def old_path(Hb, b):
     """The previous implementation (batch-first LAPACK/bmm cyclic reduction), forced."""
-    solver._FORCE_PATH = "lapack"
-    try:
+    with force_path("lapack"):
         return banded_cholesky(Hb).solve(b)
-    finally:
-        solver._FORCE_PATH = None
 
 
 def main() -> None:
@@ -157,9 +153,8 @@ def main() -> None:
     for Bm, pm, nm in [(16, 1, 2), (112, 1, 3), (112, 2, 3)]:
         Hm, bm = random_band((Bm,), T, pm, nm), torch.randn(Bm, T, nm, 1, dtype=F64)
         fm = banded_cholesky(Hm)
-        solver._FORCE_PATH = "lapack"
-        fo = banded_cholesky(Hm)
-        solver._FORCE_PATH = None
+        with force_path("lapack"):
+            fo = banded_cholesky(Hm)
         add(f"  solve only, batch {Bm} T={T} n={nm} p={pm} R=1", median_ms(lambda f=fm, x=bm: f.solve(x), reps=reps),
             "old path", median_ms(lambda f=fo, x=bm: f.solve(x), reps=reps))
 

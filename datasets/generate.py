@@ -7,7 +7,7 @@
 Every number comes from ``numpy.random.default_rng(SEED)`` (float64), is rounded to float32 when
 written, and is written through ``tlfsd_torch.datasets.export_dataset`` (LeRobotDataset.create /
 add_frame / save_episode / finalize). Each dataset folder also holds ``tlfsd_task.json``: the hidden
-obstacle (a :class:`tlfsd_torch.tasks.Box`), the novel starts and the goal used to test reproductions.
+obstacle (a :class:`tlfsd_torch.geometry.Box`), the novel starts and the goal used to test reproductions.
 That file is ours; lerobot ignores it.
 """
 
@@ -27,7 +27,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
 
 from tlfsd_torch.datasets import export_dataset  # noqa: E402
-from tlfsd_torch.tasks import Box, Task  # noqa: E402
+from tlfsd_torch.geometry import Box  # noqa: E402
+from tlfsd_torch.testing import Task  # noqa: E402
 
 REACHING = "reaching_2d_obstacle"
 PUSHING = "pushing_3d_drawer"
@@ -210,7 +211,7 @@ def write(spec: dict, out: Path) -> Path:
 
 
 def task_of(root: Path) -> Task:
-    """The dataset's hidden obstacle and test constraints as a :class:`tlfsd_torch.tasks.Task` (no demos)."""
+    """The dataset's hidden obstacle and test constraints as a :class:`tlfsd_torch.testing.Task` (no demos)."""
     side = json.loads((root / "tlfsd_task.json").read_text())
     b = side["obstacle_box"]
     box = Box(np.array(b["center"]), np.array(b["half_extents"]), np.array(b["rotation"]))

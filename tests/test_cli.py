@@ -135,3 +135,17 @@ def test_paper_and_demo_dispatch(monkeypatch):
     from tlfsd_torch.__main__ import main as dunder_main
 
     assert dunder_main is cli.main
+
+
+def test_fit_defaults_are_the_config_defaults():
+    import dataclasses
+
+    from tlfsd_torch.config import TLFSDConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(TLFSDConfig)}
+    args = cli.build_parser().parse_args(["fit", "--dataset", "d", "--out", "m.safetensors"])
+    for name in ("n_points", "n_components", "smoothness", "failure_strength", "divergence_budget", "resample"):
+        assert getattr(args, name) == defaults[name], name
+    args = cli.build_parser().parse_args(["fit", "--dataset", "d", "--out", "m", "--n-components", "3",
+                                          "--resample", "time", "--failure-strength", "0.2"])
+    assert (args.n_components, args.resample, args.failure_strength) == (3, "time", 0.2)

@@ -283,7 +283,8 @@ def test_episode_dataset_and_collate(manual):
 
 
 def _task(root: Path):
-    from tlfsd_torch.tasks import Box, Task
+    from tlfsd_torch.geometry import Box
+    from tlfsd_torch.testing import Task
 
     side = json.loads((root / "tlfsd_task.json").read_text())
     b = side["obstacle_box"]

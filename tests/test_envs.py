@@ -1,5 +1,10 @@
 """Gymnasium environments and scripted demonstrators (tlfsd_torch.envs)."""
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -22,6 +27,34 @@ def _ids():
     except ImportError:  # pragma: no cover - kinematics extra missing
         pass
     return ids
+
+
+def _fresh_python(code: str) -> subprocess.CompletedProcess:
+    """Run ``code`` in a new interpreter (nothing imported yet), from the repository root."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_importing_the_package_registers_nothing():
+    """``import tlfsd_torch`` has no side effect on gymnasium: it is not even imported, and registers no id."""
+    r = _fresh_python("import sys, tlfsd_torch; print('gymnasium' in sys.modules)")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "False"
+    r = _fresh_python("import gymnasium, tlfsd_torch; "
+                      "print(sorted(k for k in gymnasium.registry if k.startswith('tlfsd_torch/')))")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
+
+
+def test_make_in_a_fresh_process_without_importing_the_package():
+    """Gymnasium's ``module:id`` form imports tlfsd_torch.envs, which registers the ids."""
+    r = _fresh_python("import gymnasium as gym; env = gym.make('tlfsd_torch.envs:tlfsd_torch/PointReach2D-v0'); "
+                      "obs, _ = env.reset(seed=0); print(env.spec.id, obs['agent_pos'].shape, "
+                      "gym.make('tlfsd_torch/PointReach3D-v0').spec.max_episode_steps)")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["tlfsd_torch/PointReach2D-v0", "(2,)", str(te.HORIZON + te.HORIZON // 5)]
 
 
 def test_register_idempotent():

@@ -99,3 +99,27 @@ def test_fit_from_exported_lerobot_dataset(fitted, tmp_path):
     assert policy.model.failed_.shape[0] == len(demos.failed)
     r = evaluate_policy(policy.model, P2, 30, seed=0)
     assert r.success_rate >= 0.9
+
+
+def test_model_is_a_submodule_with_its_buffers(fitted):
+    model, env, _ = fitted
+    policy = TLFSDLeRobotPolicy.from_model(model, env.unwrapped.goal, device="cpu")
+    assert dict(policy.named_modules())["model"] is policy.model
+    sd = policy.state_dict()
+    assert set(sd) == {f"model.{k}" for k in model.state_dict()}
+    cons = {0: torch.tensor([[0.0, 0.05], [0.02, -0.03]], dtype=torch.float64),
+            -1: torch.as_tensor(env.unwrapped.goal)}
+    X = model.reproduce(cons)
+    # a file written when the policy kept its own copies (keys fitted__...) still loads
+    legacy = {"fitted__" + k: v for k, v in model.state_dict().items()}
+    old = TLFSDLeRobotPolicy(policy.config)
+    assert not old.model.is_fitted
+    old.load_state_dict(legacy)
+    assert torch.equal(old.model.reproduce(cons), X)
+    # conversions reach the model; planning follows (no copies to go stale)
+    batch = {"observation.state": cons[0].float(), "observation.phase": torch.zeros(2, 1)}
+    a64 = policy.select_action(batch)
+    policy.to(torch.float32)
+    assert policy.model.dtype == torch.float32 and policy.model.successful_.dtype == torch.float32
+    a32 = policy.select_action(batch)
+    torch.testing.assert_close(a32, a64, rtol=1e-4, atol=1e-4)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from toydata import arcs as toy
 
 from tlfsd_torch import (
     TLFSD,
@@ -18,22 +19,10 @@ from tlfsd_torch import (
     TooFewPointsError,
 )
 from tlfsd_torch.paper_data import find_data_dir, load_paper_data
-from tlfsd_torch.tasks import Box, make_task
+from tlfsd_torch.testing import Box, make_task
 
 DATA = find_data_dir()
 needs_data = pytest.mark.skipif(DATA is None, reason="paper data ../shared/data is absent (set TLFSD_DATA)")
-
-
-def toy(seed=0, n=2, M=3, N=2, T=40):
-    """Small synthetic sets: successful arcs above the chord, failed ones straight through."""
-    rng = np.random.default_rng(seed)
-    s = np.linspace(0, 1, T)
-    base = np.stack([s * 10, np.zeros_like(s)] + [np.zeros_like(s)] * (n - 2), -1)
-    bump = np.zeros_like(base)
-    bump[:, 1] = 3 * np.sin(np.pi * s)
-    succ = [base + bump * (1 + 0.1 * rng.standard_normal()) + 0.05 * rng.standard_normal(base.shape) for _ in range(M)]
-    fail = [base + 0.3 * bump * rng.uniform(0.5, 1) + 0.05 * rng.standard_normal(base.shape) for _ in range(N)]
-    return succ, fail
 
 
 def dense_objective(model, info, cons, T, n):
@@ -256,10 +245,10 @@ def test_fig1_successful_only_crosses_both_avoids():
     assert not box.segment_intersects(Xb[:-1], Xb[1:]).any()
     scale = np.abs(d.successful).max()
     assert float(info["constraint_error"]) <= 1e-9 * scale
-    from tlfsd_torch.tasks import _chord_excursion
+    from tlfsd_torch.testing import chord_excursion
 
-    demo_exc = max(_chord_excursion(s) for s in d.successful)
-    assert _chord_excursion(Xb) <= 1.3 * demo_exc
+    demo_exc = max(chord_excursion(s) for s in d.successful)
+    assert chord_excursion(Xb) <= 1.3 * demo_exc
 
 
 @pytest.mark.parametrize("kind,need", [("multimodal", 0.85), ("hazard", 0.8)])

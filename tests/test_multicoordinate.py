@@ -9,7 +9,7 @@ from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
 from tlfsd_torch.objective import stencil_apply, tangent_stencil
 from tlfsd_torch.paper_data import find_data_dir, load_paper_data
-from tlfsd_torch.tasks import make_task
+from tlfsd_torch.testing import make_task
 from tlfsd_torch.tuning import crv_to_set, failed_distance, tune
 
 ALL = ("cartesian", "tangent", "laplacian")
@@ -35,8 +35,8 @@ def free_grad(model, X, cons):
 
 
 def test_bandwidth_two_with_laplacian(model):
-    assert model._bandwidth == 2
-    assert TLFSD(coordinates=("cartesian", "tangent"))._bandwidth == 1
+    assert model.config.bandwidth == 2
+    assert TLFSD(coordinates=("cartesian", "tangent")).config.bandwidth == 1
 
 
 def test_reproduction_is_the_stationary_point_of_the_objective(model, task):

@@ -139,9 +139,9 @@ def test_replanning_is_cheap_and_still_succeeds():
     assert r.success_rate >= 0.9
     assert r.n_reproduce_calls == 1 + 4  # at steps 10, 20, 30, 40, each a batched call
     # every re-plan index set is cached after the first episode: a second run adds no plans
-    n_plans = len(model._plans)
+    n_plans = model.plan_cache_size
     evaluate_policy(model, P2, 10, seed=7, replan_every=10)
-    assert len(model._plans) == n_plans
+    assert model.plan_cache_size == n_plans
 
 
 def test_single_policy_counts_steps_without_phase_and_plan_action():

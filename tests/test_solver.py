@@ -11,7 +11,9 @@ from tlfsd_torch.solver import (
     band_matvec,
     band_to_dense,
     banded_cholesky,
+    choose_path,
     dense_to_band,
+    force_path,
     is_positive_definite,
     solve_banded,
 )
@@ -278,18 +280,16 @@ def test_input_errors():
 
 # ----------------------------------------------------------------------------------------------
 # The three factorisation paths (LAPACK/bmm cyclic reduction, batch-last cyclic reduction,
-# batch-last sequential sweep) must agree; each is forced through solver._FORCE_PATH.
+# batch-last sequential sweep) must agree; each is forced through solver.force_path.
 # ----------------------------------------------------------------------------------------------
 
 PATHS = ["lapack", "cr", "seq"]
 
 
 @pytest.fixture(params=PATHS)
-def path(request, monkeypatch):
-    import tlfsd_torch.solver as solver
-
-    monkeypatch.setattr(solver, "_FORCE_PATH", request.param)
-    return request.param
+def path(request):
+    with force_path(request.param):
+        yield request.param
 
 
 @pytest.mark.parametrize("T,n,p", [(1, 3, 1), (2, 2, 1), (7, 3, 1), (64, 2, 2), (100, 3, 1), (33, 1, 3), (10, 2, 0)])
@@ -341,26 +341,42 @@ def test_paths_ok_exact_on_indefinite(path, T, n, p):
         banded_cholesky(Hbs, check=True)
 
 
-def test_paths_agree_on_large_batch(monkeypatch):
-    import tlfsd_torch.solver as solver
-
+def test_paths_agree_on_large_batch():
     Hb = random_band((300,), 20, 1, 3, seed=12)
     b = torch.randn(300, 20, 3, dtype=F64)
     out = {}
     for path in PATHS:
-        monkeypatch.setattr(solver, "_FORCE_PATH", path)
-        fac = banded_cholesky(Hb)
+        with force_path(path):
+            fac = banded_cholesky(Hb)
         out[path] = (fac.solve(b), fac.logdet(), fac.solve_sqrt_t(b))
     for path in ("cr", "seq"):
         # solve_sqrt_t depends on the elimination order: "cr" shares the odd-even one with "lapack"
         k = 3 if path == "cr" else 2
         for a, ref in zip(out[path][:k], out["lapack"][:k], strict=True):
             assert rel_err(a, ref) < 1e-12
-    monkeypatch.setattr(solver, "_FORCE_PATH", None)
-    assert solver._choose_path(3, 100, 1000) == "seq"
-    assert solver._choose_path(3, 10000, 1) == "cr"
-    assert solver._choose_path(3, 100, 1) == "lapack"
-    assert solver._choose_path(12, 100, 1000) == "lapack"
+    assert choose_path(3, 100, 1000) == "seq"
+    assert choose_path(3, 10000, 1) == "cr"
+    assert choose_path(3, 100, 1) == "lapack"
+    assert choose_path(12, 100, 1000) == "lapack"
+
+
+def test_force_path_is_scoped_and_validated(monkeypatch):
+    # choose_path is consulted only where no path is forced, and the forced path ends with the block
+    import tlfsd_torch.solver as solver
+
+    calls = []
+    monkeypatch.setattr(solver, "choose_path", lambda m, N, B: calls.append((m, N, B)) or "lapack")
+    Hb = random_band((2,), 10, 1, 3, seed=3)
+    with force_path("cr"):
+        banded_cholesky(Hb)
+        with force_path(None):
+            banded_cholesky(Hb)
+        banded_cholesky(Hb)
+    banded_cholesky(Hb)
+    assert calls == [(3, 10, 2), (3, 10, 2)]
+    with pytest.raises(InputError, match="path must be one of"):
+        with force_path("dense"):
+            pass
 
 
 @pytest.mark.parametrize("T,n,p", [(3, 2, 1), (5, 1, 2), (2, 2, 0)])

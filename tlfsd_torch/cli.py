@@ -19,13 +19,18 @@ Models are saved with safetensors (:func:`tlfsd_torch.io.save_model`), never wit
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import sys
+import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .config import ResampleKind, TLFSDConfig
 
 __all__ = ["main", "build_parser", "parse_label", "parse_point"]
 
@@ -123,6 +128,29 @@ def _n_components(text: str) -> int | str:
     return "bic" if text == "bic" else int(text)
 
 
+# the model settings that ``fit`` exposes: name -> (argparse type, help); the defaults (and the
+# choices of the string settings) are TLFSDConfig's, so they cannot drift from the library's
+_FIT_SETTINGS: dict[str, tuple[Callable[[str], Any] | None, str]] = {
+    "n_points": (int, "points per reproduction"),
+    "n_components": (_n_components, "GMM components, or bic"),
+    "smoothness": (float, "scale-free smoothness"),
+    "failure_strength": (float, "fix eta = f * eta* (0 <= f < 1); default: the divergence budget chooses eta"),
+    "divergence_budget": (float, "trust-region budget"),
+    "resample": (None, "how demonstrations are resampled to n_points"),
+}
+_SETTING_CHOICES: dict[str, tuple[str, ...]] = {"resample": typing.get_args(ResampleKind)}
+
+
+def _add_model_settings(p: argparse.ArgumentParser) -> None:
+    """``--n-points``, ``--smoothness``, ...: one option per :data:`_FIT_SETTINGS` entry, defaults from TLFSDConfig."""
+    defaults = {f.name: f.default for f in dataclasses.fields(TLFSDConfig)}
+    for name, (kind, text) in _FIT_SETTINGS.items():
+        default = defaults[name]
+        extra: dict[str, Any] = {"type": kind} if kind is not None else {"choices": _SETTING_CHOICES[name]}
+        shown = f"{text} (default {default})" if default is not None else text
+        p.add_argument("--" + name.replace("_", "-"), default=default, help=shown, **extra)
+
+
 def _add_dataset_args(p: argparse.ArgumentParser, flag: str = "--dataset") -> None:
     p.add_argument("--repo-id", default=None, help="repository id of the dataset (a label for a local root)")
     p.add_argument("--feature", default="observation.state", help="per-frame feature with positions")
@@ -149,12 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", default=None, help="only these episodes, e.g. 0-9,12")
     p.add_argument("--time-range", default=None, help="keep frames with T0 <= t <= T1 seconds, e.g. 0.5:3")
     p.add_argument("--drop-nonfinite", action="store_true", help="skip episodes with NaN/inf instead of failing")
-    p.add_argument("--n-points", type=int, default=100, help="points per reproduction (default 100)")
-    p.add_argument("--n-components", type=_n_components, default="bic", help="GMM components, or bic (default)")
-    p.add_argument("--smoothness", type=float, default=0.01, help="scale-free smoothness (default 0.01)")
-    p.add_argument("--failure-strength", type=float, default=None, help="fix eta = f * eta* (0 <= f < 1)")
-    p.add_argument("--divergence-budget", type=float, default=0.5, help="trust-region budget (default 0.5)")
-    p.add_argument("--resample", choices=("arclength", "time"), default="arclength")
+    _add_model_settings(p)
     p.add_argument("--device", default=None, help="torch device (default cpu)")
     p.add_argument("--out", required=True, help="model file to write (.safetensors)")
 
@@ -196,9 +219,7 @@ def _fit(args: argparse.Namespace) -> int:
     from .datasets import fit_from_dataset, parse_columns
     from .io import save_model
 
-    kwargs: dict[str, Any] = dict(n_points=args.n_points, n_components=args.n_components, smoothness=args.smoothness,
-                                  failure_strength=args.failure_strength, divergence_budget=args.divergence_budget,
-                                  resample=args.resample)
+    kwargs: dict[str, Any] = {name: getattr(args, name) for name in _FIT_SETTINGS}
     if args.device:
         kwargs["device"] = args.device
     print(f"loading {args.dataset} ...", file=sys.stderr)

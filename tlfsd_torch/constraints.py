@@ -18,8 +18,8 @@ from .errors import ConstraintError, NonFiniteInputError
 
 ConstraintMode = Literal["exact", "penalty"]
 
-__all__ = ["ConstraintMode", "Constraints", "parse_constraints", "apply_exact", "apply_penalty", "zero_pinned",
-           "eliminate_matrix", "eliminate_rhs"]
+__all__ = ["ConstraintMode", "Constraints", "ConstraintTreatment", "parse_constraints", "apply_exact", "apply_penalty",
+           "zero_pinned", "eliminate_matrix", "eliminate_rhs"]
 
 
 @dataclass
@@ -183,3 +183,39 @@ def apply_penalty(Qb: Tensor, q: Tensor, index: Tensor, value: Tensor, weight: T
     Qb[..., index, 0, :, :] = Qb[..., index, 0, :, :] + weight[..., None, None, None] * eye
     rhs[..., index, :, :] = rhs[..., index, :, :] + weight[..., None, None, None] * value.permute(1, 2, 0)
     return Qb, rhs
+
+
+@dataclass(frozen=True)
+class ConstraintTreatment:
+    """One of the two treatments, applied to bands of any batch shape.
+
+    Attributes
+    ----------
+    mode : {"exact", "penalty"}
+    weight : float
+        The penalty weight ``1 / (2 rho)`` (``"penalty"`` only; units of the Hessian's blocks).
+    """
+
+    mode: ConstraintMode
+    weight: float = 0.0
+
+    @property
+    def exact(self) -> bool:
+        return self.mode == "exact"
+
+    def matrix(self, Qb: Tensor, cons: Constraints) -> Tensor:
+        """The treated matrix ``(..., T, p + 1, n, n)``: eliminated, or with the penalty added."""
+        if self.exact:
+            return eliminate_matrix(Qb, cons.index)
+        zero = Qb.new_zeros(Qb.shape[:-3] + Qb.shape[-1:])
+        return apply_penalty(Qb, zero, cons.index, cons.value[:1], self.weight)[0]
+
+    def rhs(self, Qb: Tensor, q: Tensor, cons: Constraints) -> Tensor:
+        """Right-hand sides ``(..., T, n, R)`` for the ``R`` constraint values (``Qb`` untreated)."""
+        if self.exact:
+            return eliminate_rhs(Qb, q, cons.index, cons.value)
+        return apply_penalty(Qb, q, cons.index, cons.value, self.weight)[1]
+
+    def curvature(self, Qb: Tensor, cons: Constraints) -> Tensor:
+        """A term's band restricted to the free points (exact: pinned blocks zeroed), for ``eta*``."""
+        return zero_pinned(Qb, cons.index) if self.exact else Qb

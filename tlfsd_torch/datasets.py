@@ -27,6 +27,18 @@ Label rules (``label=`` of the loader): an episode is *successful* or *failed* (
 - :class:`TaskLabel`: by the episode's task strings (regular expressions or exact strings);
 - :class:`EpisodeLabel` or a ``{episode_index: bool}`` mapping: by episode index;
 - a callable ``f(record: EpisodeRecord) -> bool | None`` (``None`` skips the episode).
+
+Exported layout (:func:`export_dataset`), per frame ``t`` of an episode with positions ``X`` ``(T, n)``:
+
+- ``observation.state`` ``(n,)`` float32: ``X[t]``;
+- ``action`` ``(n,)`` float32: the next target ``X[t + 1]`` (the last frame repeats ``X[T - 1]``);
+- ``next.success`` ``(1,)`` bool: the episode's label, on the last frame only
+  (``success_frames="last"``, LeRobot's convention: success is reached at the end) or on every
+  frame (``"all"``); false throughout for a failed episode. The loader's ``any()`` rule reads
+  either back;
+- ``next.done`` ``(1,)`` bool: true on the last frame;
+- ``observation.joints`` ``(J,)`` float32 (``joints_feature``), when ``joints`` is given;
+- ``timestamp = frame_index / fps`` (seconds), written by lerobot; the task string.
 """
 
 from __future__ import annotations
@@ -44,7 +56,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import InputError, NoDemonstrationsError, NonFiniteInputError, TooFewPointsError
+from .errors import DimensionMismatchError, InputError, NoDemonstrationsError, NonFiniteInputError, TooFewPointsError
 
 __all__ = [
     "DatasetError",
@@ -370,6 +382,23 @@ def _matcher(spec: str | Collection[str] | None) -> Callable[[str], bool] | None
     return lambda s: s in exact
 
 
+def _two_set_label(in_successful: bool, in_failed: bool, has_successful: bool, has_failed: bool) -> bool | None:
+    """The label by a rule with a successful and/or a failed set (:class:`TaskLabel`, :class:`EpisodeLabel`).
+
+    In a set: that label (successful first). In neither: the other label when only one set is given,
+    ``None`` (skipped) when both are.
+    """
+    if in_successful:
+        return True
+    if in_failed:
+        return False
+    if not has_successful:
+        return True
+    if not has_failed:
+        return False
+    return None
+
+
 class TaskLabel(LabelRule):
     """Label from the episode's task strings.
 
@@ -393,13 +422,7 @@ class TaskLabel(LabelRule):
         if s and f:
             raise DatasetError(f"episode {record.episode_index} has tasks {list(record.tasks)} matching both the "
                                f"successful ({self.successful!r}) and the failed ({self.failed!r}) pattern")
-        if s or f:
-            return s
-        if self._s is None:
-            return True
-        if self._f is None:
-            return False
-        return None
+        return _two_set_label(s, f, self._s is not None, self._f is not None)
 
     def __repr__(self) -> str:
         return f"TaskLabel(successful={self.successful!r}, failed={self.failed!r})"
@@ -429,15 +452,9 @@ class EpisodeLabel(LabelRule):
 
     def __call__(self, record: EpisodeRecord) -> bool | None:
         e = record.episode_index
-        if self.successful is not None and e in self.successful:
-            return True
-        if self.failed is not None and e in self.failed:
-            return False
-        if self.successful is None:
-            return True
-        if self.failed is None:
-            return False
-        return None
+        return _two_set_label(self.successful is not None and e in self.successful,
+                              self.failed is not None and e in self.failed,
+                              self.successful is not None, self.failed is not None)
 
     def __repr__(self) -> str:
         s = None if self.successful is None else sorted(self.successful)
@@ -618,8 +635,25 @@ def load_labelled_episodes(
     fps = float(meta.fps)
     root = Path(root).expanduser()
     repo_id = repo_id or f"local/{root.name}"
+    width, idx, names = _position_columns(features, feature, columns, root)
+    table = _episode_table(meta, root)
+    rule = _as_rule(label)
+    _check_rule(rule, features, table)
+    keep = _filter_episodes(episodes, table, root)
+    frames = _read_frames(ds, feature, width, idx, rule.columns, dtype, device)
+    split = _label_episodes(frames, table, keep, rule, fps, time_range, nonfinite, root, feature, progress)
+    skipped = _check_split(split, rule, root, episodes, time_range, require_both)
+    return LabelledEpisodes(split.successful, split.failed, split.successful_ids, split.failed_ids, fps, feature, idx,
+                            names, split.tasks, skipped, root, repo_id)
 
-    # the positions feature: 1-D numeric
+
+# The loader's steps. Warnings name the caller of load_labelled_episodes (``stacklevel`` counts the steps' frames).
+
+
+def _position_columns(
+    features: Mapping[str, Any], feature: str, columns: Any, root: Path
+) -> tuple[int, list[int], list[str] | None]:
+    """Check that ``feature`` is a 1-D numeric feature; return its width, the selected indices and their names."""
     if feature not in features:
         shown = sorted(k for k in features if k not in _BOOKKEEPING)
         raise MissingFeatureError(f"dataset {str(root)!r} has no feature {feature!r}; its features are {shown} "
@@ -632,8 +666,24 @@ def load_labelled_episodes(
     idx = _select_columns(columns, shape[0], _feature_names(spec), feature)
     all_names = _feature_names(spec)
     names = [all_names[i] for i in idx] if all_names is not None else None
+    return shape[0], idx, names
 
-    # episode metadata (one small table)
+
+@dataclass(frozen=True)
+class _EpisodeTable:
+    """The per-episode metadata the loader uses, one entry per episode in dataset order."""
+
+    ids: list[int]
+    starts: list[int]  # first absolute frame index ("dataset_from_index")
+    stops: list[int]  # one past the last ("dataset_to_index")
+    tasks: list[tuple[str, ...]]
+
+    def describe(self) -> str:
+        return f"it has {len(self.ids)}: {self.ids[0]}..{self.ids[-1]}"
+
+
+def _episode_table(meta: Any, root: Path) -> _EpisodeTable:
+    """Read the small ``meta.episodes`` table (raises :class:`NoEpisodesError` when there are none)."""
     ep_meta = meta.episodes
     if ep_meta is None or meta.total_episodes == 0:
         raise NoEpisodesError(f"dataset {str(root)!r} has no episodes")
@@ -645,101 +695,155 @@ def load_labelled_episodes(
     stops = [int(v) for v in _as_list(rows["dataset_to_index"])]
     ep_tasks = [tuple(t) if isinstance(t, list | tuple) else (str(t),) for t in _as_list(rows.get("tasks", [()] *
                                                                                                      len(ep_ids)))]
-    all_tasks = sorted({t for ts in ep_tasks for t in ts})
+    return _EpisodeTable(ep_ids, starts, stops, ep_tasks)
 
-    rule = _as_rule(label)
-    rule.check(features, all_tasks)
+
+def _check_rule(rule: LabelRule, features: Mapping[str, Any], table: _EpisodeTable) -> None:
+    """Let the rule check the dataset; an :class:`EpisodeLabel` must name existing episodes only."""
+    rule.check(features, sorted({t for ts in table.tasks for t in ts}))
     if isinstance(rule, EpisodeLabel):
-        unknown = sorted(rule.named() - set(ep_ids))
+        unknown = sorted(rule.named() - set(table.ids))
         if unknown:
             raise EpisodeSelectionError(f"label lists episodes {unknown} the dataset does not have "
-                                        f"(it has {len(ep_ids)}: {ep_ids[0]}..{ep_ids[-1]})")
+                                        f"({table.describe()})")
 
-    # episode filter
-    keep = list(range(len(ep_ids)))
-    if episodes is not None:
-        if callable(episodes):
-            keep = [k for k in keep if episodes({"episode_index": ep_ids[k], "length": stops[k] - starts[k],
-                                                 "tasks": list(ep_tasks[k])})]
-        else:
-            want = [int(e) for e in episodes]
-            unknown = sorted(set(want) - set(ep_ids))
-            if unknown:
-                raise EpisodeSelectionError(f"episodes {unknown} are not in dataset {str(root)!r} "
-                                            f"(it has {len(ep_ids)}: {ep_ids[0]}..{ep_ids[-1]})")
-            pos = {e: k for k, e in enumerate(ep_ids)}
-            keep = [pos[e] for e in dict.fromkeys(want)]
-        if not keep:
-            raise NoEpisodesError(f"the episode filter selected no episode of dataset {str(root)!r}")
 
-    # one bulk read of every needed column, as torch tensors
-    cols = list(dict.fromkeys([feature, "timestamp", "index", *rule.columns]))
+def _filter_episodes(episodes: Any, table: _EpisodeTable, root: Path) -> list[int]:
+    """Positions (into ``table``) of the episodes the filter keeps, in the order to load them."""
+    keep = list(range(len(table.ids)))
+    if episodes is None:
+        return keep
+    if callable(episodes):
+        keep = [k for k in keep if episodes({"episode_index": table.ids[k], "length": table.stops[k] - table.starts[k],
+                                             "tasks": list(table.tasks[k])})]
+    else:
+        want = [int(e) for e in episodes]
+        unknown = sorted(set(want) - set(table.ids))
+        if unknown:
+            raise EpisodeSelectionError(f"episodes {unknown} are not in dataset {str(root)!r} ({table.describe()})")
+        pos = {e: k for k, e in enumerate(table.ids)}
+        keep = [pos[e] for e in dict.fromkeys(want)]
+    if not keep:
+        raise NoEpisodesError(f"the episode filter selected no episode of dataset {str(root)!r}")
+    return keep
+
+
+@dataclass
+class _Frames:
+    """Every needed column of the whole dataset, from one bulk read."""
+
+    data: Tensor  # (rows, n) selected position columns, in the requested dtype and device
+    ts: Tensor  # (rows,) float64 timestamps
+    table: Any  # the bulk read itself (a rule's extra columns are sliced from it)
+    row_of: Tensor | None  # absolute frame index -> row, None when rows are in absolute-index order
+
+    def row(self, i: int) -> int:
+        return i if self.row_of is None else int(self.row_of[i])
+
+
+def _read_frames(ds: Any, feature: str, width: int, idx: list[int], extra: Sequence[str],
+                 dtype: torch.dtype, device: torch.device | str | None) -> _Frames:
+    """One bulk read of ``feature``, the timestamps, the absolute index and ``extra`` columns, as torch tensors."""
+    cols = list(dict.fromkeys([feature, "timestamp", "index", *extra]))
     table = ds.hf_dataset.select_columns(cols).with_format("torch")[:]
-    data = table[feature].reshape(-1, shape[0])[:, idx].to(dtype=dtype, device=device)
+    data = table[feature].reshape(-1, width)[:, idx].to(dtype=dtype, device=device)
     ts = table["timestamp"].reshape(-1).to(torch.float64)
     abs_index = table["index"].reshape(-1)
     # rows are in absolute-index order for a full dataset (the usual case); map through 'index' otherwise
     n_rows = abs_index.numel()
+    row_of = None
     if n_rows and not torch.equal(abs_index, torch.arange(n_rows, dtype=abs_index.dtype)):
         row_of = torch.full((int(abs_index.max()) + 1,), -1, dtype=torch.int64)
         row_of[abs_index] = torch.arange(n_rows)
+    return _Frames(data, ts, table, row_of)
 
-        def row(i: int) -> int:
-            return int(row_of[i])
-    else:
-        def row(i: int) -> int:
-            return i
 
-    succ: list[Tensor] = []
-    fail: list[Tensor] = []
-    succ_ids: list[int] = []
-    fail_ids: list[int] = []
-    skipped: list[int] = []
-    unlabelled: list[int] = []
-    tasks_out: dict[int, tuple[str, ...]] = {}
+@dataclass
+class _Split:
+    """The loaded episodes by label, and those left out."""
+
+    successful: list[Tensor] = field(default_factory=list)
+    failed: list[Tensor] = field(default_factory=list)
+    successful_ids: list[int] = field(default_factory=list)
+    failed_ids: list[int] = field(default_factory=list)
+    skipped: list[int] = field(default_factory=list)  # too short after the crop, or non-finite and dropped
+    unlabelled: list[int] = field(default_factory=list)  # the rule returned None
+    tasks: dict[int, tuple[str, ...]] = field(default_factory=dict)
+
+    def add(self, e: int, X: Tensor, successful: bool, tasks: tuple[str, ...]) -> None:
+        self.tasks[e] = tasks
+        (self.successful if successful else self.failed).append(X)
+        (self.successful_ids if successful else self.failed_ids).append(e)
+
+
+def _label_episodes(frames: _Frames, table: _EpisodeTable, keep: list[int], rule: LabelRule, fps: float,
+                    time_range: tuple[float | None, float | None] | None, nonfinite: str, root: Path, feature: str,
+                    progress: bool) -> _Split:
+    """Slice, label, crop and check every kept episode."""
     from tqdm.auto import tqdm
 
+    split = _Split()
     for k in tqdm(keep, desc="episodes", disable=not progress, leave=False):
-        e, r0 = ep_ids[k], row(starts[k])
-        r1 = r0 + (stops[k] - starts[k])
-        X = data[r0:r1]
-        t = ts[r0:r1] - ts[r0]
-        record = EpisodeRecord(e, r1 - r0, ep_tasks[k], fps, t, X, {c: table[c][r0:r1] for c in rule.columns})
+        e, r0 = table.ids[k], frames.row(table.starts[k])
+        r1 = r0 + (table.stops[k] - table.starts[k])
+        X = frames.data[r0:r1]
+        t = frames.ts[r0:r1] - frames.ts[r0]
+        record = EpisodeRecord(e, r1 - r0, table.tasks[k], fps, t, X,
+                               {c: frames.table[c][r0:r1] for c in rule.columns})
         lab = rule(record)
         if lab is None:
-            unlabelled.append(e)
+            split.unlabelled.append(e)
             continue
         if time_range is not None:
-            t0, t1 = time_range
-            sel = torch.ones_like(t, dtype=torch.bool)
-            if t0 is not None:
-                sel &= t >= float(t0) - 1e-6
-            if t1 is not None:
-                sel &= t <= float(t1) + 1e-6
-            X = X[sel]
-            if X.shape[0] < 2:
-                warnings.warn(f"episode {e} has {X.shape[0]} frame(s) in time_range={time_range}; skipped",
-                              DatasetWarning, stacklevel=2)
-                skipped.append(e)
-                continue
-        if not torch.isfinite(X).all():
-            bad = torch.nonzero(~torch.isfinite(X).all(dim=1)).reshape(-1)
-            msg = (f"episode {e} of {str(root)!r} has non-finite {feature!r} values at {bad.numel()} frame(s) "
-                   f"(first: frame {int(bad[0])})")
-            if nonfinite == "raise":
-                raise NonFiniteInputError(msg + "; clean the dataset, crop it with time_range, or pass "
-                                          "nonfinite='drop' to skip such episodes")
-            warnings.warn(msg + "; episode dropped", DatasetWarning, stacklevel=2)
-            skipped.append(e)
+            X = _crop(X, t, time_range, e)
+        if X is None or not _finite_or_dropped(X, e, root, feature, nonfinite):
+            split.skipped.append(e)
             continue
-        tasks_out[e] = ep_tasks[k]
-        (succ if lab else fail).append(X)
-        (succ_ids if lab else fail_ids).append(e)
+        split.add(e, X, lab, table.tasks[k])
+    return split
 
-    if unlabelled:
-        warnings.warn(f"{len(unlabelled)} episode(s) matched neither label of {rule!r} and were skipped: "
-                      f"{unlabelled[:10]}", DatasetWarning, stacklevel=2)
-    skipped = sorted(skipped + unlabelled)
+
+def _crop(X: Tensor, t: Tensor, time_range: tuple[float | None, float | None], e: int) -> Tensor | None:
+    """The frames of ``X`` with ``t`` in ``time_range`` (1e-6 s slack), or None (warned) when fewer than 2."""
+    t0, t1 = time_range
+    sel = torch.ones_like(t, dtype=torch.bool)
+    if t0 is not None:
+        sel &= t >= float(t0) - 1e-6
+    if t1 is not None:
+        sel &= t <= float(t1) + 1e-6
+    X = X[sel]
+    if X.shape[0] < 2:
+        warnings.warn(f"episode {e} has {X.shape[0]} frame(s) in time_range={time_range}; skipped",
+                      DatasetWarning, stacklevel=4)
+        return None
+    return X
+
+
+def _finite_or_dropped(X: Tensor, e: int, root: Path, feature: str, nonfinite: str) -> bool:
+    """True when ``X`` is finite; otherwise raise (``nonfinite="raise"``) or warn and return False."""
+    if torch.isfinite(X).all():
+        return True
+    bad = torch.nonzero(~torch.isfinite(X).all(dim=1)).reshape(-1)
+    msg = (f"episode {e} of {str(root)!r} has non-finite {feature!r} values at {bad.numel()} frame(s) "
+           f"(first: frame {int(bad[0])})")
+    if nonfinite == "raise":
+        raise NonFiniteInputError(msg + "; clean the dataset, crop it with time_range, or pass "
+                                  "nonfinite='drop' to skip such episodes")
+    warnings.warn(msg + "; episode dropped", DatasetWarning, stacklevel=4)
+    return False
+
+
+def _check_split(split: _Split, rule: LabelRule, root: Path, episodes: Any,
+                 time_range: tuple[float | None, float | None] | None, require_both: bool) -> list[int]:
+    """Warn about unlabelled episodes, refuse an empty result or (``require_both``) a one-label one.
+
+    Returns the sorted skipped and unlabelled episodes.
+    """
+    if split.unlabelled:
+        warnings.warn(f"{len(split.unlabelled)} episode(s) matched neither label of {rule!r} and were skipped: "
+                      f"{split.unlabelled[:10]}", DatasetWarning, stacklevel=3)
+    skipped = sorted(split.skipped + split.unlabelled)
+    succ, fail = split.successful, split.failed
     if not succ and not fail:
         raise NoEpisodesError(f"no episode of {str(root)!r} is left to fit (filter {episodes!r}, label {rule!r}, "
                               f"time_range {time_range!r}; skipped {skipped[:10]})")
@@ -749,9 +853,8 @@ def load_labelled_episodes(
                f"no {miss} demonstrations")
         if require_both:
             raise MissingLabelError(msg)
-        warnings.warn(msg + f"; a fit will use the {have} set only", OneLabelWarning, stacklevel=2)
-    return LabelledEpisodes(succ, fail, succ_ids, fail_ids, fps, feature, idx, names, tasks_out, skipped, root,
-                            repo_id)
+        warnings.warn(msg + f"; a fit will use the {have} set only", OneLabelWarning, stacklevel=3)
+    return skipped
 
 
 def fit_from_dataset(
@@ -909,17 +1012,8 @@ def export_dataset(
     """Write trajectories (demonstrations or reproductions) and their labels as a LeRobot v3.0 dataset.
 
     One episode per trajectory, through ``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` /
-    ``finalize`` (no videos). Per frame ``t`` of an episode with positions ``X`` ``(T, n)``:
-
-    - ``observation.state`` ``(n,)`` float32: ``X[t]``;
-    - ``action`` ``(n,)`` float32: the next target ``X[t + 1]`` (the last frame repeats ``X[T - 1]``);
-    - ``next.success`` ``(1,)`` bool: the episode's label, on the last frame only
-      (``success_frames="last"``, LeRobot's convention: success is reached at the end) or on every
-      frame (``"all"``); false throughout for a failed episode. The loader's ``any()`` rule reads
-      either back;
-    - ``next.done`` ``(1,)`` bool: true on the last frame;
-    - ``observation.joints`` ``(J,)`` float32 (``joints_feature``), when ``joints`` is given;
-    - ``timestamp = frame_index / fps`` (seconds), written by lerobot; the task string.
+    ``finalize`` (no videos); the features written per frame are listed under "Exported layout" in the
+    module docstring.
 
     Parameters
     ----------
@@ -958,6 +1052,49 @@ def export_dataset(
     """
     if success_frames not in ("last", "all"):
         raise InputError(f"success_frames must be 'last' or 'all', got {success_frames!r}")
+    plan = _export_plan(episodes, labels, tasks, names, joints, joint_names, joints_feature, fps)
+    root = _fresh_root(root, overwrite)
+    cls = _lerobot_dataset_class()
+    with _quiet_datasets():
+        ds = cls.create(repo_id, fps=int(fps), features=plan.features(), root=root, robot_type=robot_type,
+                        use_videos=False)
+        try:
+            _write_episodes(ds, plan, success_frames, progress)
+        finally:
+            ds.finalize()
+    return root
+
+
+@dataclass
+class _ExportPlan:
+    """The validated inputs of :func:`export_dataset`: one entry per episode in each list."""
+
+    positions: list[np.ndarray]  # (T_i, n) float64
+    labels: list[bool]
+    tasks: list[str]
+    names: list[str]
+    joints: list[np.ndarray] | None  # (T_i, J) float64
+    joint_names: list[str] | None
+    joints_feature: str
+
+    def features(self) -> dict[str, dict[str, Any]]:
+        """The LeRobot feature specs (shapes are tuples: lerobot 0.4.4 compares them with tuples, rejects lists)."""
+        n = len(self.names)
+        features: dict[str, dict[str, Any]] = {
+            "observation.state": {"dtype": "float32", "shape": (n,), "names": self.names},
+            "action": {"dtype": "float32", "shape": (n,), "names": self.names},
+            "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+            "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+        }
+        if self.joints is not None:
+            features[self.joints_feature] = {"dtype": "float32", "shape": (len(self.joint_names),),
+                                             "names": self.joint_names}
+        return features
+
+
+def _export_plan(episodes: Any, labels: Any, tasks: Any, names: Any, joints: Any, joint_names: Any,
+                 joints_feature: str, fps: Any) -> _ExportPlan:
+    """Check and normalise :func:`export_dataset`'s arguments (raises the errors it documents)."""
     X_list = _as_arrays(episodes, "episode")
     if not X_list:
         raise NoDemonstrationsError("export_dataset got no episodes to write")
@@ -965,8 +1102,6 @@ def export_dataset(
     n = X_list[0].shape[1]
     bad = [i for i, X in enumerate(X_list) if X.shape[1] != n]
     if bad:
-        from .errors import DimensionMismatchError
-
         raise DimensionMismatchError(f"episodes {bad} do not have n={n} coordinates like episode 0")
     labs = [bool(labels)] * M if isinstance(labels, bool | np.bool_) else [bool(v) for v in labels]
     if len(labs) != M:
@@ -993,54 +1128,46 @@ def export_dataset(
             raise InputError(f"{len(joint_names)} joint names for {nj} joints")
     if int(fps) != fps or fps <= 0:
         raise InputError(f"fps must be a positive integer (lerobot stores an int), got {fps!r}")
+    return _ExportPlan(X_list, labs, task_list, names, J_list, joint_names, joints_feature)
 
+
+def _fresh_root(root: str | Path, overwrite: bool) -> Path:
+    """``root`` as a Path that does not exist (lerobot creates the folder itself and refuses an existing one)."""
     root = Path(root).expanduser()
     if root.exists():
         if overwrite and (root / "meta" / "info.json").is_file():
             shutil.rmtree(root)
         elif root.is_dir() and not any(root.iterdir()):
-            root.rmdir()  # lerobot creates the folder itself and refuses an existing one
+            root.rmdir()
         else:
             raise InputError(f"{str(root)!r} already exists; choose a new folder"
                              + (" (overwrite=True only replaces a LeRobot dataset)" if overwrite else
                                 " or pass overwrite=True to replace a LeRobot dataset there"))
-    # shapes are tuples: lerobot 0.4.4 compares them with tuples and rejects lists
-    features: dict[str, dict[str, Any]] = {
-        "observation.state": {"dtype": "float32", "shape": (n,), "names": names},
-        "action": {"dtype": "float32", "shape": (n,), "names": names},
-        "next.success": {"dtype": "bool", "shape": (1,), "names": None},
-        "next.done": {"dtype": "bool", "shape": (1,), "names": None},
-    }
-    if J_list is not None:
-        features[joints_feature] = {"dtype": "float32", "shape": (len(joint_names),), "names": joint_names}
+    return root
 
-    cls = _lerobot_dataset_class()
+
+def _write_episodes(ds: Any, plan: _ExportPlan, success_frames: str, progress: bool) -> None:
+    """Add every frame of every episode to the open dataset ``ds`` and save each episode."""
     from tqdm.auto import tqdm
 
-    with _quiet_datasets():
-        ds = cls.create(repo_id, fps=int(fps), features=features, root=root, robot_type=robot_type, use_videos=False)
-        try:
-            for i in tqdm(range(M), desc="export", disable=not progress, leave=False):
-                X = X_list[i].astype(np.float32)
-                T = X.shape[0]
-                A = np.concatenate([X[1:], X[-1:]])
-                J = None if J_list is None else J_list[i].astype(np.float32)
-                for t in range(T):
-                    last = t == T - 1
-                    frame = {
-                        "observation.state": X[t],
-                        "action": A[t],
-                        "next.success": np.array([labs[i] and (last or success_frames == "all")]),
-                        "next.done": np.array([last]),
-                        "task": task_list[i],
-                    }
-                    if J is not None:
-                        frame[joints_feature] = J[t]
-                    ds.add_frame(frame)
-                ds.save_episode()
-        finally:
-            ds.finalize()
-    return root
+    for i in tqdm(range(len(plan.positions)), desc="export", disable=not progress, leave=False):
+        X = plan.positions[i].astype(np.float32)
+        T = X.shape[0]
+        A = np.concatenate([X[1:], X[-1:]])
+        J = None if plan.joints is None else plan.joints[i].astype(np.float32)
+        for t in range(T):
+            last = t == T - 1
+            frame = {
+                "observation.state": X[t],
+                "action": A[t],
+                "next.success": np.array([plan.labels[i] and (last or success_frames == "all")]),
+                "next.done": np.array([last]),
+                "task": plan.tasks[i],
+            }
+            if J is not None:
+                frame[plan.joints_feature] = J[t]
+            ds.add_frame(frame)
+        ds.save_episode()
 
 
 class _quiet_datasets:

@@ -52,6 +52,11 @@ class IndefiniteObjectiveError(InputError):
         self.eta_critical = eta_critical
 
 
+class RefitRequiredError(InputError):
+    """A setting was changed after ``fit`` that only the raw demonstrations can honour (e.g.
+    ``n_points``, ``resample``): build a new model with it and fit again."""
+
+
 class NotPositiveDefiniteError(TLFSDError, ValueError):
     """A matrix handed to the banded Cholesky solver is not positive definite."""
 
@@ -69,6 +74,7 @@ __all__ = [
     "TooFewPointsError",
     "ConstraintError",
     "IndefiniteObjectiveError",
+    "RefitRequiredError",
     "NotPositiveDefiniteError",
     "NotFittedError",
 ]

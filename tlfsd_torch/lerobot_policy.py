@@ -5,11 +5,14 @@ Importing this module needs ``lerobot`` (``import tlfsd_torch`` does not import 
 factory finds :class:`TLFSDLeRobotPolicy` and :func:`make_tlfsd_pre_post_processors` in this same
 module by its naming convention (``get_policy_class("tlfsd")``, ``make_pre_post_processors``).
 
-The fitted model lives in **buffers** (the tensors of :meth:`TLFSD.fitted_state`, float64), whose
-names, shapes and dtypes the config records, together with the model's JSON hyper-parameters; so
-``save_pretrained`` writes ``config.json`` + ``model.safetensors`` and ``from_pretrained`` rebuilds
-exactly the same model (:meth:`TLFSD.from_fitted_state`, no refit). ``save_pretrained`` also writes
-the pre/post-processor pipelines, so ``lerobot-eval --policy.path=DIR`` finds them.
+The fitted model is a submodule, :attr:`TLFSDLeRobotPolicy.model`, whose fitted state lives in its
+own registered buffers (``model.successful``, ``model.cartesian__successful__mean``, ...); the
+config records the model's JSON hyper-parameters (and, for inspection, the state's shapes and
+dtypes). So ``save_pretrained`` writes ``config.json`` + ``model.safetensors`` and
+``from_pretrained`` rebuilds exactly the same model: the unfitted ``TLFSD`` allocates its buffers
+from the file's shapes while the state dict loads (no refit). Files written before the model was a
+submodule (keys ``fitted__...``) load too. ``save_pretrained`` also writes the pre/post-processor
+pipelines, so ``lerobot-eval --policy.path=DIR`` finds them.
 
 ``select_action`` takes a LeRobot observation batch: ``observation.state`` ``(B, n)`` (the
 planning state, e.g. an env's ``agent_pos``) and, when present, ``observation.phase`` ``(B, 1)``
@@ -41,24 +44,27 @@ from lerobot.processor import (
     RenameObservationsProcessorStep,
     make_policy_processor_pipelines,
 )
-from torch import Tensor
+from torch import Tensor, nn
 
+from .config import TLFSDConfig
 from .errors import DimensionMismatchError, InputError, TLFSDError
 from .model import TLFSD
 from .policies import VectorTLFSDPolicy, plan_action
 
 __all__ = ["TLFSDLeRobotConfig", "TLFSDLeRobotPolicy", "make_tlfsd_pre_post_processors", "NotTrainableError"]
 
-_BUFFER_PREFIX = "fitted__"
+_LEGACY_PREFIX = "fitted__"  # buffer names of the policy's own copies, before the model was a submodule
 
 
 class NotTrainableError(TLFSDError, NotImplementedError):
     """TLFSD is fitted in closed form (``from_demonstrations`` / ``from_dataset``), not by gradient steps."""
 
 
-def _buffer_name(key: str) -> str:
-    # state keys hold dots ("cartesian.successful.mean"), which nn.Module buffer names may not
-    return _BUFFER_PREFIX + key.replace(".", "__")
+def _rename_legacy_keys(module: nn.Module, state_dict: dict, prefix: str, *args: Any) -> None:
+    """``fitted__{key with __}`` -> ``model.{key with __}`` (a load-state-dict pre-hook)."""
+    old = prefix + _LEGACY_PREFIX
+    for k in [k for k in state_dict if k.startswith(old)]:
+        state_dict[prefix + "model." + k[len(old):]] = state_dict.pop(k)
 
 
 @PreTrainedConfig.register_subclass("tlfsd")
@@ -81,9 +87,9 @@ class TLFSDLeRobotConfig(PreTrainedConfig):
     state_key, phase_key : str
         Batch keys of the state and of the phase (``phase_key=""``: count steps instead).
     model_hparams : str
-        JSON of :meth:`TLFSD.hyperparameters`.
+        JSON of :meth:`TLFSD.hyperparameters` (``"{}"``: ``TLFSD(n_points=n_points)``).
     state_shapes : dict of str to list of int
-        Shape of every fitted-state tensor (the buffers).
+        Shape of every fitted-state tensor (recorded for inspection: loading allocates from the file).
     state_dtypes : dict of str to str
         Their dtypes (``"float64"``, ``"bool"``, ``"int64"``).
     """
@@ -147,13 +153,13 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
     """A fitted TLFSD model behind LeRobot's policy interface (see the module doc).
 
     Build it with :meth:`from_model`, :meth:`from_demonstrations` or :meth:`from_dataset`; load a
-    saved one with ``from_pretrained``. ``TLFSDLeRobotPolicy(config)`` alone allocates zero
-    buffers of the configured shapes (what ``from_pretrained`` then fills).
+    saved one with ``from_pretrained``. ``TLFSDLeRobotPolicy(config)`` alone holds an unfitted
+    model of the configured settings (what ``from_pretrained`` then loads the state into).
 
     Attributes
     ----------
     model : TLFSD
-        The model rebuilt from the buffers (cached; rebuilt after a state-dict load or a move).
+        The model, a submodule: ``.to(...)`` and state dicts carry its fitted buffers.
     """
 
     config_class = TLFSDLeRobotConfig
@@ -162,21 +168,19 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
     def __init__(self, config: TLFSDLeRobotConfig, **kwargs: Any):
         super().__init__(config)
         config.validate_features()
-        for key, shape in config.state_shapes.items():
-            dtype = getattr(torch, config.state_dtypes.get(key, "float64"))
-            self.register_buffer(_buffer_name(key), torch.zeros(tuple(shape), dtype=dtype))
-        self._model: TLFSD | None = None
+        h = json.loads(config.model_hparams) or {"n_points": config.n_points}
+        dtype = getattr(torch, str(h.pop("dtype", "float64")))
+        self.model = TLFSD.from_config(TLFSDConfig.from_dict(h), dtype=dtype)
         self._follower: VectorTLFSDPolicy | None = None
         self._k: np.ndarray | None = None
-        # a state-dict load replaces the buffers' values: the cached model is stale then
-        self.register_load_state_dict_post_hook(lambda module, keys: module._invalidate())
+        self.register_load_state_dict_pre_hook(_rename_legacy_keys)
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_model(cls, model: TLFSD, goal: Any, *, horizon: int | None = None, replan_every: int | None = None,
                    state_key: str = "observation.state", phase_key: str = "observation.phase",
                    device: str | None = None) -> TLFSDLeRobotPolicy:
-        """Wrap a fitted :class:`TLFSD` (its fitted state is copied into the buffers).
+        """Wrap a fitted :class:`TLFSD` (its fitted state is copied into the policy's model).
 
         Parameters
         ----------
@@ -203,11 +207,8 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
             device=device,
         )
         policy = cls(cfg)
-        with torch.no_grad():
-            for k, v in state.items():
-                getattr(policy, _buffer_name(k)).copy_(v)
+        policy.model.load_state_dict(model.state_dict())
         policy.to(cfg.device)
-        policy._invalidate()
         return policy
 
     @classmethod
@@ -236,30 +237,9 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
         pre.save_pretrained(save_directory)
         post.save_pretrained(save_directory)
 
-    # ------------------------------------------------------------------ the model
-    def _invalidate(self) -> None:
-        self._model = None
-        self._follower = None
-
-    def _apply(self, fn, recurse=True):  # .to(...) / .cuda(): the rebuilt model must follow the buffers
-        out = super()._apply(fn, recurse)
-        self._invalidate()
-        return out
-
     def fitted_state(self) -> dict[str, Tensor]:
-        """The buffers under their :meth:`TLFSD.fitted_state` names."""
-        return {k: getattr(self, _buffer_name(k)) for k in self.config.state_shapes}
-
-    @property
-    def model(self) -> TLFSD:
-        if self._model is None:
-            state = self.fitted_state()
-            if not state:
-                raise InputError("this policy holds no fitted state: build it with from_model / "
-                                 "from_demonstrations / from_dataset, or load one with from_pretrained")
-            dev = next(iter(state.values())).device
-            self._model = TLFSD.from_fitted_state(json.loads(self.config.model_hparams), state, device=dev)
-        return self._model
+        """The model's :meth:`TLFSD.fitted_state`."""
+        return self.model.fitted_state()
 
     # ------------------------------------------------------------------ LeRobot interface
     def get_optim_params(self) -> list:
@@ -290,7 +270,10 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
 
     def _ensure_follower(self, obs: dict[str, np.ndarray]) -> VectorTLFSDPolicy:
         B = obs["state"].shape[0]
-        if self._follower is None or self._follower.plans is None or self._follower.plans.shape[0] != B:
+        f = self._follower
+        # a new batch size, or plans left on another device / dtype by a .to(...): plan afresh
+        if (f is None or f.plans is None or f.plans.shape[0] != B or f.plans.device != self.model.device
+                or f.plans.dtype != self.model.dtype):
             c = self.config
             self._follower = VectorTLFSDPolicy(self.model, c.goal, horizon=c.horizon, replan_every=c.replan_every,
                                                state_key="state", phase_key="phase")
@@ -313,7 +296,7 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
         """
         obs = self._observations(batch)
         f = self._ensure_follower(obs)
-        k = f._step_indices(obs)
+        k = f.step_indices(obs)
         kt = torch.as_tensor(k, device=f.plans.device)
         steps = [plan_action(f.plans, kt + j, self.config.horizon) for j in range(self.config.horizon)]
         return torch.stack(steps, 1).to(batch[self.config.state_key].device)

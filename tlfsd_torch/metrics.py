@@ -16,7 +16,7 @@ Metrics of the TLFSD paper (Hertel and Ahmadzadeh, IROS 2021, Table I, and its p
 
 Further metrics: :func:`frechet_distance` (discrete Fréchet distance, Eiter and Mannila 1994),
 :func:`dtw_distance` (dynamic time warping, Sakoe and Chiba 1978) and :func:`box_clearance`
-(minimum signed distance of a polyline to an oriented box).
+(minimum signed distance of a polyline to an oriented box, computed by :mod:`tlfsd_torch.geometry`).
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from .errors import DimensionMismatchError, InputError, NonFiniteInputError
+from .geometry import box_tensors, polyline_clearance
 from .objective import laplacian_stencil, stencil_apply
 
 __all__ = [
@@ -197,20 +198,15 @@ def dtw_distance(X: Any, Y: Any) -> Tensor:
     return _out(_warp_dp(Xb, Yb, "sum"), batched)
 
 
-def _box_sd_local(q: Tensor, h: Tensor) -> Tensor:
-    d = q.abs() - h
-    return torch.linalg.vector_norm(d.clamp(min=0.0), dim=-1) + d.max(dim=-1).values.clamp(max=0.0)
-
-
 def box_clearance(X: Any, center: Any, half_extents: Any, rotation: Any = None, *, rounds: int = 14) -> Tensor:
     """Minimum signed distance of the polyline ``X`` to an oriented box (negative = collision).
 
     A point ``p`` has box-frame coordinates ``q = R^T (p - c)``; with ``d = |q| - h`` its exact
     signed distance is ``|max(d, 0)| + min(max_j d_j, 0)`` (negative inside, minus the depth).
-    Along each segment the signed distance is convex; its minimum is bracketed by a vectorised grid
-    search (17 points, bracket shrinking 8-fold per round; 14 rounds reach ~1e-13 of the segment
-    length), and an exact slab test (Kay and Kajiya 1986) makes every segment that crosses the box
-    report a value ``<= 0`` even when both end points lie outside.
+    Segments count, not only the points: this is :func:`tlfsd_torch.geometry.polyline_clearance`
+    (a grid-bracketed minimum along each segment, ~1e-13 of its length after 14 rounds, and an
+    exact slab test, Kay and Kajiya 1986, so that a segment crossing the box reports a value
+    ``<= 0`` even when both end points lie outside) with the inputs validated.
 
     Parameters
     ----------
@@ -228,47 +224,5 @@ def box_clearance(X: Any, center: Any, half_extents: Any, rotation: Any = None, 
     Xt = _as_traj(X, "X", device=_device_of(X, center, half_extents, rotation))
     batched = Xt.ndim == 3
     Xb = Xt if batched else Xt.unsqueeze(0)
-    n = Xb.shape[-1]
-    dev = Xb.device
-    c = torch.as_tensor(center, dtype=torch.float64, device=dev).reshape(-1)
-    h = torch.as_tensor(half_extents, dtype=torch.float64, device=dev).reshape(-1)
-    R = (torch.eye(n, dtype=torch.float64, device=dev) if rotation is None
-         else torch.as_tensor(rotation, dtype=torch.float64, device=dev))
-    if c.shape != (n,) or h.shape != (n,) or R.shape != (n, n):
-        raise DimensionMismatchError(
-            f"box: center {tuple(c.shape)}, half_extents {tuple(h.shape)}, rotation {tuple(R.shape)}; "
-            f"expected ({n},), ({n},), ({n}, {n}) for n={n}-dimensional trajectories"
-        )
-    if not (torch.isfinite(c).all() and torch.isfinite(h).all() and torch.isfinite(R).all()):
-        raise NonFiniteInputError("box center, half_extents or rotation contains NaN or inf")
-    if (h <= 0).any():
-        raise InputError("box half_extents must all be positive")
-    Q = (Xb - c) @ R  # (B, T, n) box-frame coordinates
-    best = _box_sd_local(Q, h).min(dim=-1).values
-    if Q.shape[1] < 2:
-        return _out(best, batched)
-    a, u = Q[:, :-1], Q[:, 1:] - Q[:, :-1]  # (B, S, n)
-    # Grid-bracketed minimum of the convex signed distance along each segment.
-    grid = torch.linspace(0.0, 1.0, 17, dtype=torch.float64, device=dev)
-    lo = torch.zeros(a.shape[:2], dtype=torch.float64, device=dev)
-    width = torch.ones_like(lo)
-    seg = torch.full_like(lo, float("inf"))
-    for _ in range(rounds):
-        t = lo[..., None] + width[..., None] * grid  # (B, S, 17)
-        f = _box_sd_local(a[..., None, :] + t[..., None] * u[..., None, :], h)
-        k = f.argmin(-1, keepdim=True)
-        seg = torch.minimum(seg, f.gather(-1, k)[..., 0])
-        lo = t.gather(-1, (k - 1).clamp(min=0))[..., 0]
-        width = t.gather(-1, (k + 1).clamp(max=16))[..., 0] - lo
-    # Exact slab test: does the closed segment meet the closed box?
-    parallel = u.abs() <= 1e-300
-    safe_u = torch.where(parallel, torch.ones_like(u), u)
-    t1, t2 = (-h - a) / safe_u, (h - a) / safe_u
-    lo_s = torch.where(parallel, torch.full_like(u, -float("inf")), torch.minimum(t1, t2))
-    hi_s = torch.where(parallel, torch.full_like(u, float("inf")), torch.maximum(t1, t2))
-    out_par = (parallel & (a.abs() > h)).any(-1)
-    tmin = lo_s.max(-1).values.clamp(min=0.0)
-    tmax = hi_s.min(-1).values.clamp(max=1.0)
-    hit = (tmin <= tmax) & ~out_par
-    seg = torch.where(hit, seg.clamp(max=0.0), seg)
-    return _out(torch.minimum(best, seg.min(-1).values), batched)
+    box = box_tensors(center, half_extents, rotation, n=Xb.shape[-1], device=Xb.device)
+    return _out(polyline_clearance(box, Xb, rounds), batched)

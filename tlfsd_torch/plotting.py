@@ -19,7 +19,7 @@ def _np(x: Any) -> np.ndarray:
 
 
 def draw_box_2d(ax, box, label: str = "obstacle (hidden)", **kw) -> None:
-    """Draw an oriented 2D box (``tlfsd_torch.tasks.Box``) or ``(x_min, y_min, width, height)``."""
+    """Draw an oriented 2D box (``tlfsd_torch.geometry.Box``) or ``(x_min, y_min, width, height)``."""
     from matplotlib.patches import Polygon, Rectangle
 
     style = dict(facecolor="0.6", edgecolor="0.25", alpha=0.6, hatch="//", label=label, zorder=1)
@@ -73,11 +73,11 @@ def plot_model_2d(
         ax.plot(d[:, 0], d[:, 1], color="#2ca02c", lw=1.2, alpha=0.9, label="successful demos" if i == 0 else None)
     for i, d in enumerate(F):
         ax.plot(d[:, 0], d[:, 1], color="#d62728", lw=1.2, alpha=0.9, label="failed demos" if i == 0 else None)
-    if model is not None and show_gmr:
-        if getattr(model, "encodings_", None):
+    if model is not None and show_gmr and model.is_fitted:
+        if model.successful_.shape[0]:
             m, c = model.gmr("successful")
             _band(ax, _np(m), _np(c), "#2ca02c", "successful GMR mean ±1σ")
-        if getattr(model, "failed_encoding_", None) is not None:
+        if model.failed_.shape[0]:
             m, c = model.gmr("failed")
             _band(ax, _np(m), _np(c), "#d62728", "failed GMR mean ±1σ")
     for k, (name, X) in enumerate((reproductions or {}).items()):

@@ -193,7 +193,8 @@ class TLFSDPolicy(_Follower):
         self._k = 0
         return self.plan
 
-    def _step_index(self, observation: Any) -> int:
+    def step_index(self, observation: Any) -> int:
+        """The plan step ``k`` of this observation: ``round(phase * horizon)``, or the steps counted."""
         p = _as_phase(observation, self.phase_key, batched=False)
         return int(round(float(p) * self.horizon)) if p is not None else self._k
 
@@ -202,7 +203,7 @@ class TLFSDPolicy(_Follower):
         if self.plan is None:
             self.reset(observation)
         x = _as_state(observation, self.state_key, self.n, batched=False)
-        k = self._step_index(observation)
+        k = self.step_index(observation)
         if self._due(k):
             self.plan = self._reproduce(_phase_index(k, self.horizon, self.T), x)
         a = plan_action(self.plan[None], torch.tensor([k], device=self.plan.device), self.horizon)[0]
@@ -240,7 +241,8 @@ class VectorTLFSDPolicy(_Follower):
         self._fresh = np.ones(X.shape[0], dtype=bool)
         return self.plans
 
-    def _step_indices(self, observations: Any) -> np.ndarray:
+    def step_indices(self, observations: Any) -> np.ndarray:
+        """``(B,)`` plan steps of the observations (as :meth:`TLFSDPolicy.step_index`), without advancing."""
         p = _as_phase(observations, self.phase_key, batched=True)
         return np.rint(p * self.horizon).astype(np.int64) if p is not None else self._k.copy()
 
@@ -252,7 +254,7 @@ class VectorTLFSDPolicy(_Follower):
         if X.shape[0] != self.plans.shape[0]:
             raise DimensionMismatchError(f"{X.shape[0]} observations for {self.plans.shape[0]} planned sub-envs; "
                                          "call reset() with the new batch")
-        k = self._step_indices(observations)
+        k = self.step_indices(observations)
         # sub-environments that started a new episode (autoreset) need a plan from their new start
         new = (k == 0) & ~self._fresh
         if new.any():

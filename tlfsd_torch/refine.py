@@ -158,7 +158,7 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     if not callable(label):
         raise InputError("label must be a callable trajectory -> bool (e.g. an environment's success test)")
     if successful is None and failed is None:
-        model._check_fitted()
+        model.check_fitted()
         S, F = model.successful_, model.failed_
     else:
         kw = dict(n_points=model.n_points, resampler=model.resample, dtype=model.dtype, device=model.device)

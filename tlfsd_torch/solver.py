@@ -34,7 +34,8 @@ Super-blocks of size ``m <= 8`` in large enough numbers take a "batch-last" path
 cyclic reduction ("cr") or, for many more problems than super-blocks, a sequential block Cholesky
 sweep vectorised over the problems ("seq", no autograd through ``Hb``: falls back to "cr" when
 ``Hb`` needs a gradient). Otherwise the LAPACK/bmm cyclic reduction ("lapack") runs. All three
-give the same ``ok``, solutions and log-determinants (tested); see :func:`_choose_path`.
+give the same ``ok``, solutions and log-determinants (tested); see :func:`choose_path` (and
+:func:`force_path` to pick one, e.g. in tests and benchmarks).
 
 Status of the optimisation (2 loaded cores, same-process ratios, threads=1 / default=2):
 batch 1000 x T=100 n=3 factor+solve 52 / 33 ms ("seq"; old path 171 / 97 ms, scipy loop 31 / 32 ms);
@@ -55,6 +56,9 @@ element), and :meth:`BandedCholesky.solve`, :meth:`~BandedCholesky.solve_sqrt_t`
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
 
 import torch
@@ -67,9 +71,12 @@ __all__ = [
     "band_matvec",
     "band_to_dense",
     "banded_cholesky",
+    "choose_path",
     "dense_to_band",
+    "force_path",
     "is_positive_definite",
     "solve_banded",
+    "super_blocks",
 ]
 
 # Below this many super-blocks (times batch size) the chain is padded once up to 2**k - 1 blocks, so that no level of
@@ -246,12 +253,27 @@ def _is_vector_rhs(b: Tensor, T: int, n: int, columns: bool | None) -> bool:
 # ----------------------------------------------------------------------------------------------
 
 
-def _super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor, Tensor]:
-    """Block-tridiagonal form of a flattened band ``Hb`` (B, T, p+1, n, n).
+def super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor, Tensor]:
+    """Block-tridiagonal form of a flattened band: ``p`` time steps grouped into one super-block.
 
-    Returns ``D`` (B, N, m, m), the diagonal super-blocks, and ``L`` (B, N+1, m, m) with
-    ``L[:, i] = H[super i, super i-1]`` for ``1 <= i < N`` and zero at ``i = 0`` and ``i = N``
-    (the zero ends let every level of the reduction slice its neighbours without special cases).
+    Parameters
+    ----------
+    Hb : Tensor, shape (B, T, p+1, n, n)
+        Lower-band storage with one flat batch dim (diagonal blocks used as stored: symmetrise
+        them first if needed).
+    T, p, n : int
+        Time blocks, block bandwidth and block size of ``Hb``.
+    N : int
+        Number of super-blocks, ``ceil(T / p)`` (``T`` when ``p == 0``); the chain is padded
+        with identity blocks (zero coupling) up to ``N p`` time steps.
+
+    Returns
+    -------
+    D : Tensor, shape (B, N, m, m)
+        The diagonal super-blocks, ``m = max(p, 1) n``.
+    L : Tensor, shape (B, N+1, m, m)
+        ``L[:, i] = H[super i, super i-1]`` for ``1 <= i < N``, zero at ``i = 0`` and ``i = N``
+        (the zero ends let every level of the reduction slice its neighbours without special cases).
     """
     B = Hb.shape[0]
     if p == 0:
@@ -305,7 +327,8 @@ _BL_MIN_BLOCKS = 2048  # below this many super-blocks in all (e.g. one T=100 cha
 _BL_SEQ_MIN_BATCH = 256  # the sequential sweep needs at least this many problems ...
 _BL_SEQ_BATCH_PER_BLOCK = 2  # ... and at least this many per super-block
 _BL_LOOP_MIN = 1 << 16  # products whose broadcast intermediate would exceed this accumulate term by term
-_FORCE_PATH: str | None = None  # tests: "lapack", "cr" or "seq" overrides the choice
+PATHS = ("lapack", "cr", "seq")  # the factorisation paths, see choose_path and force_path
+_FORCED_PATH: ContextVar[str | None] = ContextVar("tlfsd_solver_forced_path", default=None)  # set by force_path
 
 
 def _bl_mat(A: Tensor, X: Tensor) -> Tensor:
@@ -393,9 +416,7 @@ def _bl_cr_factor(D: Tensor, P: Tensor, m: int, pad_once: bool) -> tuple[_BLFact
     """
     N, B = D.shape[2], D.shape[3]
     if pad_once:
-        target = 1
-        while target < N:
-            target = 2 * target + 1
+        target = _pad_once_target(N)
         if target > N:
             D = torch.cat([D, _bl_eye(m, D, target - N, B)], dim=2)
             P = torch.cat([P, P.new_zeros(m, m, target - N, B)], dim=2)
@@ -476,7 +497,7 @@ def _bl_super_blocks(Hb: Tensor, T: int, p: int, n: int, N: int) -> tuple[Tensor
         D = (d + d.transpose(0, 1)).mul_(0.5)
         Lraw = Hl[:, :, 1, 1:] if p == 1 else D.new_zeros(n, n, N - 1, B)
         return D, Lraw
-    D, L = _super_blocks(_sym_diag(Hb), T, p, n, N)
+    D, L = super_blocks(_sym_diag(Hb), T, p, n, N)
     return D.permute(2, 3, 1, 0).contiguous(), L[:, 1:N].permute(2, 3, 1, 0)
 
 
@@ -663,10 +684,11 @@ class BandedCholesky:
             X = torch.where(okb, X, torch.full((), float("nan"), dtype=X.dtype, device=X.device))
         return X.squeeze(-1) if vec else X
 
-    def _expand_factor(self, shape: torch.Size) -> BandedCholesky:
-        """This factor with its batch broadcast to ``shape`` (materialised)."""
-        if shape == self.batch_shape:
-            return self
+    def _parts(self, shape: torch.Size | None) -> tuple[_BLFactor | None, list[_Level], Tensor | None, Tensor | None]:
+        """The factor's pieces ``(bl, levels, top_inv, top_C)``, their batch broadcast to ``shape``
+        (materialised; ``None`` or the factor's own batch shape: as they are)."""
+        if shape is None or shape == self.batch_shape:
+            return self._bl, self._levels, self._top_inv, self._top_C
         Bf = self.batch_shape
 
         def ex(t: Tensor) -> Tensor:
@@ -681,21 +703,9 @@ class BandedCholesky:
 
         bl = None if self._bl is None else self._bl.map(ex_last)
         levels = [_Level(ex(lv.Q), ex(lv.M), ex(lv.C), lv.padded) for lv in self._levels]
-        return BandedCholesky(
-            ok=self.ok.expand(shape),
-            batch_shape=shape,
-            T=self.T,
-            n=self.n,
-            p=self.p,
-            _m=self._m,
-            _N=self._N,
-            _levels=levels,
-            _top_inv=None if self._top_inv is None else ex(self._top_inv),
-            _top_C=None if self._top_C is None else ex(self._top_C),
-            _logdet=ex(self._logdet),
-            _bl=bl,
-            _all_ok=self._all_ok,
-        )
+        top_inv = None if self._top_inv is None else ex(self._top_inv)
+        top_C = None if self._top_C is None else ex(self._top_C)
+        return bl, levels, top_inv, top_C
 
     @staticmethod
     def _interleave(xe: Tensor, xo: Tensor) -> Tensor:
@@ -712,6 +722,11 @@ class BandedCholesky:
         return torch.cat([xpad[:, :-1], xpad[:, 1:]], dim=-2)
 
     # -- public ----------------------------------------------------------------------------------
+
+    @property
+    def all_ok(self) -> bool:
+        """True when every batch element is positive definite (``bool(ok.all())``, computed once)."""
+        return self._all_ok
 
     def solve(self, b: Tensor, *, columns: bool | None = None) -> Tensor:
         """Solve ``H x = b``.
@@ -732,21 +747,21 @@ class BandedCholesky:
             ``H^{-1} b``; NaN in the batch elements where :attr:`ok` is False.
         """
         X, vec, shape, R, folded = self._prepare(b, columns)
-        f = self._expand_factor(shape) if not folded else self
-        if f._bl is not None:
-            x = _bl_solve(f._bl, X.permute(2, 1, 0, 3)).permute(2, 1, 0, 3)
+        bl, levels, top_inv, _ = self._parts(None if folded else shape)
+        if bl is not None:
+            x = _bl_solve(bl, X.permute(2, 1, 0, 3)).permute(2, 1, 0, 3)
             return self._finish(x, vec, shape, R, folded)
         m = self._m
         saved = []
-        for lv in f._levels:
+        for lv in levels:
             if lv.padded:
                 X = torch.cat([X, X.new_zeros(X.shape[0], 1, *X.shape[2:])], dim=1)
             q = lv.Q @ X[:, 0::2]  # [D_e^{-1} b_e ; B_e^T D_e^{-1} b_e]
             saved.append(q[:, :, :m])
             # Eliminate: each kept block loses the contributions of its two eliminated neighbours.
             X = X[:, 1::2] - q[:, :-1, 2 * m :] - q[:, 1:, m : 2 * m]
-        x = f._top_inv @ X
-        for lv, s in zip(reversed(f._levels), reversed(saved), strict=True):
+        x = top_inv @ X
+        for lv, s in zip(reversed(levels), reversed(saved), strict=True):
             xe = s - lv.M @ self._neighbours(x)
             x = self._interleave(xe, x)
             if lv.padded:
@@ -772,18 +787,18 @@ class BandedCholesky:
             ``U^{-1} z``; NaN where :attr:`ok` is False.
         """
         X, vec, shape, R, folded = self._prepare(z, columns)
-        f = self._expand_factor(shape) if not folded else self
-        if f._bl is not None:
-            x = _bl_solve_sqrt_t(f._bl, X.permute(2, 1, 0, 3)).permute(2, 1, 0, 3)
+        bl, levels, _, top_C = self._parts(None if folded else shape)
+        if bl is not None:
+            x = _bl_solve_sqrt_t(bl, X.permute(2, 1, 0, 3)).permute(2, 1, 0, 3)
             return self._finish(x, vec, shape, R, folded)
         parts = []
-        for lv in f._levels:
+        for lv in levels:
             if lv.padded:
                 X = torch.cat([X, X.new_zeros(X.shape[0], 1, *X.shape[2:])], dim=1)
             parts.append(X[:, 0::2])
             X = X[:, 1::2]
-        x = torch.linalg.solve_triangular(f._top_C.mT, X, upper=True)
-        for lv, ze in zip(reversed(f._levels), reversed(parts), strict=True):
+        x = torch.linalg.solve_triangular(top_C.mT, X, upper=True)
+        for lv, ze in zip(reversed(levels), reversed(parts), strict=True):
             # v_e = C_e^{-T} (z_e - C_e^{-1} B_e v_nb) = C_e^{-T} z_e - D_e^{-1} B_e v_nb
             xe = torch.linalg.solve_triangular(lv.C.mT, ze, upper=True) - lv.M @ self._neighbours(x)
             x = self._interleave(xe, x)
@@ -845,13 +860,63 @@ def _chol_pivots(De: Tensor, Bc: Tensor | None = None) -> tuple[Tensor, Tensor, 
     return C, Y.mT @ Y, fail
 
 
-def _choose_path(m: int, N: int, B: int) -> str:
-    """Which factorisation to run for ``B`` chains of ``N`` super-blocks of size ``m``."""
+def choose_path(m: int, N: int, B: int) -> str:
+    """Which factorisation :func:`banded_cholesky` runs for ``B`` chains of ``N`` super-blocks of size ``m``.
+
+    Parameters
+    ----------
+    m : int
+        Super-block size, ``max(p, 1) * n``.
+    N : int
+        Number of super-blocks per chain, ``ceil(T / p)`` (``T`` when ``p == 0``).
+    B : int
+        Number of chains (the flattened batch size).
+
+    Returns
+    -------
+    str
+        ``"lapack"``, ``"cr"`` or ``"seq"`` (see "Paths" in the module docstring). A path set with
+        :func:`force_path` takes precedence over this choice.
+    """
     if m > _BL_MAX_M or B * N < _BL_MIN_BLOCKS:
         return "lapack"
     if B >= _BL_SEQ_MIN_BATCH and B >= _BL_SEQ_BATCH_PER_BLOCK * N:
         return "seq"
     return "cr"
+
+
+@contextmanager
+def force_path(path: str | None) -> Iterator[None]:
+    """Make :func:`banded_cholesky` use one factorisation path inside a ``with`` block.
+
+    Meant for tests and benchmarks: the three paths give the same ``ok``, solutions and
+    log-determinants, so this changes speed (and rounding), not results. The setting is a context
+    variable: it holds in the current thread (or asyncio task) until the block ends, and nests.
+
+    Parameters
+    ----------
+    path : {"lapack", "cr", "seq"} or None
+        The path to run (see "Paths" in the module docstring); None restores the automatic
+        choice of :func:`choose_path`. ``"seq"`` still falls back to ``"cr"`` when ``Hb`` needs
+        a gradient.
+
+    Raises
+    ------
+    InputError
+        If ``path`` is not one of the names above.
+
+    Examples
+    --------
+    >>> with force_path("lapack"):
+    ...     fac = banded_cholesky(Hb)  # doctest: +SKIP
+    """
+    if path is not None and path not in PATHS:
+        raise InputError(f"path must be one of {PATHS} or None, got {path!r}")
+    token = _FORCED_PATH.set(path)
+    try:
+        yield
+    finally:
+        _FORCED_PATH.reset(token)
 
 
 def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
@@ -885,40 +950,88 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
     m = max(p, 1) * n
     N = -(-T // p) if p else T
     needs_grad = torch.is_grad_enabled() and Hb.requires_grad
-    path = _FORCE_PATH or _choose_path(m, N, Bsz)
+    path = _FORCED_PATH.get() or choose_path(m, N, Bsz)
     if path == "seq" and needs_grad:
         path = "cr"  # the sequential sweep works in place
-    if path != "lapack":
-        Dl, Lraw = _bl_super_blocks(Hb, T, p, n, N)
-        if path == "seq":
-            with torch.no_grad():
-                bl, ok, logdet = _bl_seq_factor(Dl, Lraw, m)
-            N0 = N
-        else:
-            z = Lraw.new_zeros(m, m, 1, Bsz)
-            Pl = torch.cat([z, Lraw, z], dim=2).neg_()  # negated couplings, zero at both ends
-            bl, ok, logdet, N0 = _bl_cr_factor(Dl, Pl, m, Bsz * N < _PAD_ONCE_MAX)
-        all_ok = bool(ok.all())
-        fac = BandedCholesky(
-            ok=ok.reshape(batch_shape), batch_shape=batch_shape, T=T, n=n, p=p, _m=m, _N=N0,
-            _logdet=logdet, _bl=bl, _all_ok=all_ok,
-        )
-        if check and not all_ok:
-            first = int(torch.nonzero(~ok)[0, 0])
-            raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
-        return fac
-    Hb = _sym_diag(Hb)
-    D, L = _super_blocks(Hb, T, p, n, N)
+    if path == "lapack":
+        fac = _lapack_factor(Hb, T, p, n, N, batch_shape)
+    else:
+        fac = _batch_last_factor(Hb, T, p, n, N, batch_shape, path)
+    if check and not fac.all_ok:
+        first = int(torch.nonzero(~fac.ok.reshape(-1))[0, 0])
+        raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
+    return fac
+
+
+def _pad_once_target(N: int) -> int:
+    """Smallest ``2**k - 1 >= N``: a chain of that length never needs padding at any level."""
+    target = 1
+    while target < N:
+        target = 2 * target + 1
+    return target
+
+
+def _batch_last_factor(
+    Hb: Tensor, T: int, p: int, n: int, N: int, batch_shape: torch.Size, path: str
+) -> BandedCholesky:
+    """The "cr" or "seq" factorisation of a flattened band ``Hb`` (B, T, p+1, n, n)."""
+    Bsz = Hb.shape[0]
+    m = max(p, 1) * n
+    Dl, Lraw = _bl_super_blocks(Hb, T, p, n, N)
+    if path == "seq":
+        with torch.no_grad():
+            bl, ok, logdet = _bl_seq_factor(Dl, Lraw, m)
+        N0 = N
+    else:
+        z = Lraw.new_zeros(m, m, 1, Bsz)
+        Pl = torch.cat([z, Lraw, z], dim=2).neg_()  # negated couplings, zero at both ends
+        bl, ok, logdet, N0 = _bl_cr_factor(Dl, Pl, m, Bsz * N < _PAD_ONCE_MAX)
+    return BandedCholesky(
+        ok=ok.reshape(batch_shape), batch_shape=batch_shape, T=T, n=n, p=p, _m=m, _N=N0,
+        _logdet=logdet, _bl=bl, _all_ok=bool(ok.all()),
+    )
+
+
+def _lapack_factor(Hb: Tensor, T: int, p: int, n: int, N: int, batch_shape: torch.Size) -> BandedCholesky:
+    """The "lapack" factorisation (batch-first LAPACK/bmm cyclic reduction) of a flattened band."""
+    Bsz = Hb.shape[0]
+    m = max(p, 1) * n
+    D, L = super_blocks(_sym_diag(Hb), T, p, n, N)
     if Bsz * N < _PAD_ONCE_MAX:
-        target = 1
-        while target < N:
-            target = 2 * target + 1
+        target = _pad_once_target(N)
         if target > N:
             eye = torch.eye(m, dtype=D.dtype, device=D.device).expand(Bsz, target - N, m, m)
             D = torch.cat([D, eye], dim=1)
             L = torch.cat([L, L.new_zeros(Bsz, target - N, m, m)], dim=1)
         N = target
-    N0 = N
+    levels, D, fails, logdet = _lapack_reduce(D, L, m)
+    C, Dinv, fail = _chol_pivots(D)
+    fails.append(fail)
+    logdet = 2.0 * (logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2)))
+    ok = ~torch.cat(fails, dim=1).any(dim=1)
+    return BandedCholesky(
+        ok=ok.reshape(batch_shape),
+        batch_shape=batch_shape,
+        T=T,
+        n=n,
+        p=p,
+        _m=m,
+        _N=N,
+        _levels=levels,
+        _top_inv=Dinv,
+        _top_C=C,
+        _logdet=logdet,
+        _all_ok=bool(ok.all()),
+    )
+
+
+def _lapack_reduce(D: Tensor, L: Tensor, m: int) -> tuple[list[_Level], Tensor, list[Tensor], Tensor]:
+    """Odd-even reduction of ``D`` (B, N, m, m), ``L`` (B, N+1, m, m) down to one super-block.
+
+    Returns the levels, the last pivot block ``D`` (B, 1, m, m), the per-level failure masks and
+    half the log-determinant accumulated so far (B,).
+    """
+    Bsz, N = D.shape[0], D.shape[1]
     levels: list[_Level] = []
     fails = []
     logdet = D.new_zeros(Bsz)
@@ -942,29 +1055,7 @@ def banded_cholesky(Hb: Tensor, *, check: bool = False) -> BandedCholesky:
         logdet = logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2))
         levels.append(_Level(F[..., :, :m], M, C, padded))
         N = D.shape[1]
-    C, Dinv, fail = _chol_pivots(D)
-    fails.append(fail)
-    logdet = 2.0 * (logdet + torch.log(torch.diagonal(C, dim1=-2, dim2=-1)).sum((-1, -2)))
-    ok = ~torch.cat(fails, dim=1).any(dim=1)
-    all_ok = bool(ok.all())
-    fac = BandedCholesky(
-        ok=ok.reshape(batch_shape),
-        batch_shape=batch_shape,
-        T=T,
-        n=n,
-        p=p,
-        _m=m,
-        _N=N0,
-        _levels=levels,
-        _top_inv=Dinv,
-        _top_C=C,
-        _logdet=logdet,
-        _all_ok=all_ok,
-    )
-    if check and not all_ok:
-        first = int(torch.nonzero(~ok)[0, 0])
-        raise NotPositiveDefiniteError(_describe_failure(first, batch_shape))
-    return fac
+    return levels, D, fails, logdet
 
 
 def _describe_failure(flat_index: int, batch_shape: torch.Size) -> str:

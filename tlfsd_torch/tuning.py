@@ -23,19 +23,23 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
+from .coordinates import COORDINATES, coordinate_stencil
 from .errors import InputError
 from .metrics import curvature_difference
 from .model import TLFSD
-from .objective import laplacian_stencil, stencil_apply, tangent_stencil
+from .objective import stencil_apply
 
 __all__ = ["TuningResult", "tune", "similarity_loss", "coordinate_distances", "failed_distance", "crv_to_set"]
 
 Tunable = Literal["alpha", "smoothness", "failure_strength"]
 
 
-def _stencils(T: int, dtype, device):
-    return {"cartesian": None, "tangent": tangent_stencil(T, last="backward", dtype=dtype, device=device),
-            "laplacian": laplacian_stencil(T, halved=True, dtype=dtype, device=device)}
+def _stencil_distance(X: Tensor, demos: Tensor, name: str) -> Tensor:
+    """Normalised mean squared distance of ``X (T, n)`` to ``demos (M, T, n)`` in coordinate ``name``, ``()``."""
+    st = coordinate_stencil(name, X.shape[-2], dtype=X.dtype, device=X.device)
+    Y, D = stencil_apply(st, X), stencil_apply(st, demos)
+    size = ((D - D.mean(-2, keepdim=True)) ** 2).sum(-1).mean().clamp_min(torch.finfo(X.dtype).tiny)
+    return ((Y[None] - D) ** 2).sum(-1).mean() / size
 
 
 def coordinate_distances(X: Tensor, demos: Tensor) -> dict[str, Tensor]:
@@ -46,14 +50,7 @@ def coordinate_distances(X: Tensor, demos: Tensor) -> dict[str, Tensor]:
     demo, even a single one), so the three are unit-free and comparable.
     Returns ``{"cartesian": (), "tangent": (), "laplacian": ()}``.
     """
-    T = X.shape[-2]
-    out = {}
-    for name, st in _stencils(T, X.dtype, X.device).items():
-        Y = X if st is None else stencil_apply(st, X)
-        D = demos if st is None else stencil_apply(st, demos)
-        size = ((D - D.mean(-2, keepdim=True)) ** 2).sum(-1).mean().clamp_min(torch.finfo(X.dtype).tiny)
-        out[name] = ((Y[None] - D) ** 2).sum(-1).mean() / size
-    return out
+    return {name: _stencil_distance(X, demos, name) for name in COORDINATES}
 
 
 def failed_distance(X: Tensor, failed: Tensor) -> Tensor:
@@ -106,12 +103,10 @@ class TuningResult:
 
     def apply(self, model: TLFSD) -> TLFSD:
         """Set the tuned values on ``model`` (no refit needed: encodings do not depend on them)."""
-        model.alpha = tuple(self.alpha)
-        model.smoothness = float(self.smoothness)
+        changes: dict[str, Any] = {"alpha": tuple(self.alpha), "smoothness": float(self.smoothness)}
         if self.failure_strength is not None:
-            model.failure_strength = float(self.failure_strength)
-        model._clear_caches()
-        return model
+            changes["failure_strength"] = float(self.failure_strength)
+        return model.configure(**changes)
 
     def plot(self, ax=None):
         """Loss and weights against the step (matplotlib axes)."""
@@ -133,6 +128,102 @@ class TuningResult:
         return ax
 
 
+_TUNABLE: tuple[str, ...] = ("alpha", "smoothness", "failure_strength")
+_MetricFn = Callable[[Tensor, Any], tuple[Tensor, bool]]
+
+
+def _initial_alpha(model: TLFSD, params: Sequence[str], init_alpha: Sequence[float] | None, steps: Any) -> Tensor:
+    """Check the arguments of :func:`tune`; returns the starting weights ``(len(coordinates),)``."""
+    model.check_fitted()
+    bad = [p for p in params if p not in _TUNABLE]
+    if bad or not params:
+        raise InputError(f"params must be a non-empty subset of {_TUNABLE}, got {params}")
+    if "alpha" in params and len(model.coordinates) < 2:
+        raise InputError("tuning alpha needs several coordinates, e.g. TLFSD(coordinates=('cartesian', 'tangent', "
+                         "'laplacian'))")
+    if not isinstance(steps, int) or steps < 0:
+        raise InputError(f"steps must be a non-negative int, got {steps!r}")
+    start = init_alpha if init_alpha is not None else model.config.weights
+    a0 = torch.tensor(list(start), dtype=model.dtype, device=model.device)
+    if a0.shape != (len(model.coordinates),) or bool((a0 <= 0).any()):
+        raise InputError(f"init_alpha must give {len(model.coordinates)} positive weights, got {a0.tolist()}")
+    return a0
+
+
+class _Unconstrained:
+    """The unconstrained leaves Adam moves: ``alpha = softmax(a)``, ``smoothness = exp(s)``,
+    ``failure_strength = 0.99 sigmoid(f)``; only those in ``params`` require gradients."""
+
+    def __init__(self, model: TLFSD, params: Sequence[str], a0: Tensor, *, with_alpha: bool):
+        dt, dev = model.dtype, model.device
+        self.params = tuple(params)
+        self.with_alpha = with_alpha or "alpha" in params  # an explicit init_alpha is passed on even untuned
+        self.alpha = torch.log(a0 / a0.sum()).clone().requires_grad_("alpha" in params)
+        self.smoothness = torch.tensor(math.log(model.smoothness), dtype=dt, device=dev)
+        self.smoothness.requires_grad_("smoothness" in params)
+        fs0 = model.failure_strength if model.failure_strength is not None else 0.5
+        fs0 = min(max(fs0 / 0.99, 1e-4), 1 - 1e-4)
+        self.failure_strength = torch.tensor(math.log(fs0 / (1 - fs0)), dtype=dt, device=dev)
+        self.failure_strength.requires_grad_("failure_strength" in params)
+
+    def leaves(self) -> list[Tensor]:
+        return [getattr(self, p) for p in _TUNABLE if p in self.params]
+
+    def values(self) -> dict[str, Tensor]:
+        """The overrides for :meth:`TLFSD.reproduce` at the current leaves."""
+        out: dict[str, Tensor] = {}
+        if self.with_alpha:
+            out["alpha"] = torch.softmax(self.alpha, 0)
+        if "smoothness" in self.params:
+            out["smoothness"] = self.smoothness.exp()
+        if "failure_strength" in self.params:
+            out["failure_strength"] = 0.99 * torch.sigmoid(self.failure_strength)
+        return out
+
+
+def _default_metric(model: TLFSD, constraints: dict) -> _MetricFn:
+    """:func:`similarity_loss` to the mode's successful demos, floored by the Cartesian-only failed distance."""
+    if model.successful_.shape[0] == 0:
+        raise InputError("the default metric needs successful demonstrations; pass metric=")
+    d_ref = None
+    if "cartesian" in model.coordinates and model.failed_.shape[0]:
+        with torch.no_grad():
+            ref_alpha = torch.tensor([1.0 if c == "cartesian" else 0.0 for c in model.coordinates],
+                                     dtype=model.dtype, device=model.device)
+            kw = {"failure_strength": model.failure_strength} if model.failure_strength is not None else {}
+            d_ref = float(failed_distance(model.reproduce(constraints, alpha=ref_alpha, **kw), model.failed_))
+
+    def metric_fn(X: Tensor, members: Any) -> tuple[Tensor, bool]:
+        S = model.successful_[list(members)]
+        # an iterate that comes closer to the failed set than the Cartesian-only one is not kept
+        ok = d_ref is None or float(failed_distance(X.detach(), model.failed_)) >= d_ref
+        return similarity_loss(X, S, model.failed_, failed_reference=d_ref), ok
+
+    return metric_fn
+
+
+def _record(model: TLFSD, vals: dict[str, Tensor], loss: Tensor, feasible: bool) -> dict:
+    """One entry of :attr:`TuningResult.history` (floats)."""
+    if "alpha" in vals:
+        alpha = vals["alpha"].detach()
+    else:
+        w = model.config.weights
+        alpha = torch.tensor(w) / sum(w)
+    return {"loss": float(loss.detach()), "alpha": tuple(float(v) for v in alpha),
+            "smoothness": float(vals["smoothness"].detach()) if "smoothness" in vals else model.smoothness,
+            "failure_strength": float(vals["failure_strength"].detach()) if "failure_strength" in vals else None,
+            "feasible": feasible}
+
+
+def _step_range(steps: int, progress: bool):
+    it = range(steps + 1)
+    if progress:
+        from tqdm.auto import tqdm
+
+        return tqdm(it, desc="tuning", leave=False)
+    return it
+
+
 def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha", "smoothness"),
          metric: Callable[[Tensor], Tensor] | None = None, init_alpha: Sequence[float] | None = None,
          steps: int = 60, lr: float = 0.1, progress: bool = False) -> TuningResult:
@@ -141,7 +232,7 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
     Parameters
     ----------
     model : TLFSD
-        Fitted; its ``coordinates`` say which weights exist.
+        Fitted; its ``coordinates`` say which weights exist. It is not changed.
     constraints : dict
         As for :meth:`TLFSD.reproduce` (single points).
     params : subset of {"alpha", "smoothness", "failure_strength"}
@@ -165,77 +256,19 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
         Best values found (the initial ones if no step improved the metric). Use
         ``result.apply(model)`` to keep them.
     """
-    model._check_fitted()
-    bad = [p for p in params if p not in ("alpha", "smoothness", "failure_strength")]
-    if bad or not params:
-        raise InputError("params must be a non-empty subset of ('alpha', 'smoothness', 'failure_strength'), "
-                         f"got {params}")
-    if "alpha" in params and len(model.coordinates) < 2:
-        raise InputError("tuning alpha needs several coordinates, e.g. TLFSD(coordinates=('cartesian', 'tangent', "
-                         "'laplacian'))")
-    if not isinstance(steps, int) or steps < 0:
-        raise InputError(f"steps must be a non-negative int, got {steps!r}")
-    dt, dev = model.dtype, model.device
-    a0 = torch.tensor(list(init_alpha if init_alpha is not None else model.alpha), dtype=dt, device=dev)
-    if a0.shape != (len(model.coordinates),) or bool((a0 <= 0).any()):
-        raise InputError(f"init_alpha must give {len(model.coordinates)} positive weights, got {a0.tolist()}")
-    theta_a = torch.log(a0 / a0.sum()).clone().requires_grad_("alpha" in params)
-    theta_s = torch.tensor(math.log(model.smoothness), dtype=dt, device=dev).requires_grad_("smoothness" in params)
-    fs0 = model.failure_strength if model.failure_strength is not None else 0.5
-    fs0 = min(max(fs0 / 0.99, 1e-4), 1 - 1e-4)
-    theta_f = torch.tensor(math.log(fs0 / (1 - fs0)), dtype=dt, device=dev).requires_grad_("failure_strength" in params)
-
-    if metric is None:
-        if model.successful_.shape[0] == 0:
-            raise InputError("the default metric needs successful demonstrations; pass metric=")
-        with torch.no_grad():
-            ref_alpha = torch.tensor([1.0 if c == "cartesian" else 0.0 for c in model.coordinates], dtype=dt,
-                                     device=dev)
-            kw = {"failure_strength": model.failure_strength} if model.failure_strength is not None else {}
-            Xc = model.reproduce(constraints, alpha=ref_alpha, **kw) if "cartesian" in model.coordinates else None
-            d_ref = float(failed_distance(Xc, model.failed_)) if Xc is not None and model.failed_.shape[0] else None
-
-        def metric_fn(X: Tensor, members: Any) -> tuple[Tensor, bool]:
-            S = model.successful_[list(members)]
-            # an iterate that comes closer to the failed set than the Cartesian-only one is not kept
-            ok = d_ref is None or float(failed_distance(X.detach(), model.failed_)) >= d_ref
-            return similarity_loss(X, S, model.failed_, failed_reference=d_ref), ok
-    else:
-        def metric_fn(X: Tensor, members: Any) -> tuple[Tensor, bool]:
-            return metric(X), True
-
-    def current() -> dict[str, Tensor]:
-        out: dict[str, Tensor] = {}
-        if "alpha" in params or init_alpha is not None:
-            out["alpha"] = torch.softmax(theta_a, 0)
-        if "smoothness" in params:
-            out["smoothness"] = theta_s.exp()
-        if "failure_strength" in params:
-            out["failure_strength"] = 0.99 * torch.sigmoid(theta_f)
-        return out
-
-    leaves = [t for t, p in ((theta_a, "alpha"), (theta_s, "smoothness"), (theta_f, "failure_strength"))
-              if p in params]
-    opt = torch.optim.Adam(leaves, lr=lr)
+    theta = _Unconstrained(model, params, _initial_alpha(model, params, init_alpha, steps),
+                           with_alpha=init_alpha is not None)
+    metric_fn = _default_metric(model, constraints) if metric is None else (lambda X, members: (metric(X), True))
+    opt = torch.optim.Adam(theta.leaves(), lr=lr)
     history: list[dict] = []
     best: dict | None = None
-    it = range(steps + 1)
-    if progress:
-        from tqdm.auto import tqdm
-
-        it = tqdm(it, desc="tuning", leave=False)
-    for step in it:
-        vals = current()
+    for step in _step_range(steps, progress):
+        vals = theta.values()
         X, info = model.reproduce(constraints, return_info=True, **vals)
         loss, feasible = metric_fn(X, info["mode_members"])
         if not torch.isfinite(loss):
             raise FloatingPointError(f"the tuning metric is not finite at step {step}: {float(loss)}")
-        rec = {"loss": float(loss.detach()),
-               "alpha": tuple(float(v) for v in (vals["alpha"].detach() if "alpha" in vals else
-                                                torch.tensor(model.alpha) / sum(model.alpha))),
-               "smoothness": float(vals["smoothness"].detach()) if "smoothness" in vals else model.smoothness,
-               "failure_strength": float(vals["failure_strength"].detach()) if "failure_strength" in vals else None,
-               "feasible": feasible}
+        rec = _record(model, vals, loss, feasible)
         history.append(rec)
         # best feasible iterate (the initial one counts even if infeasible, as a fallback)
         if best is None or (feasible and (rec["loss"] < best["loss"] or not best["feasible"])):
@@ -245,9 +278,8 @@ def tune(model: TLFSD, constraints: dict, *, params: Sequence[Tunable] = ("alpha
         opt.zero_grad()
         loss.backward()
         opt.step()
-    b = best
-    return TuningResult(alpha=b["alpha"], smoothness=b["smoothness"], failure_strength=b["failure_strength"],
-                        loss=b["loss"], initial_loss=history[0]["loss"], history=history)
+    return TuningResult(alpha=best["alpha"], smoothness=best["smoothness"], failure_strength=best["failure_strength"],
+                        loss=best["loss"], initial_loss=history[0]["loss"], history=history)
 
 
 def crv_to_set(X: Tensor, demos: Tensor) -> float:

@@ -40,15 +40,14 @@ import torch
 from torch import Tensor
 
 from ..errors import (
-    ConstraintError,
     DimensionMismatchError,
     InputError,
     NoDemonstrationsError,
-    NonFiniteInputError,
     NotFittedError,
     TooFewPointsError,
 )
 from ..preprocess import Resampler, as_demo_set
+from .base import parse_start_goal
 
 __all__ = ["DMP"]
 
@@ -258,15 +257,6 @@ class DMP:
             out.append(x)
         return torch.stack(out, dim=1)
 
-    def _constraint_value(self, value, n: int, idx) -> Tensor:
-        v = torch.as_tensor(value, dtype=self.dtype, device=self.weights_.device)
-        if v.dim() == 0 or v.dim() > 2 or v.shape[-1] != n:
-            raise ConstraintError(f"constraint at index {idx} must have shape ({n},) or (B, {n}), "
-                                  f"got {tuple(v.shape)}")
-        if not bool(torch.isfinite(v).all()):
-            raise NonFiniteInputError(f"constraint at index {idx} holds NaN or inf")
-        return v
-
     def reproduce(self, constraints: dict | None = None) -> Tensor:
         """Reproduce with a new start and/or goal.
 
@@ -283,25 +273,9 @@ class DMP:
             ``(n_points, n)``, or ``(B, n_points, n)`` when any constraint is batched.
         """
         self._check_fitted()
-        n = self.demo_.shape[1]
-        start, goal = self.demo_[0], self.demo_[-1]
-        batched = False
-        for key, value in (constraints or {}).items():
-            try:
-                i = int(key)
-            except (TypeError, ValueError) as e:
-                raise ConstraintError(f"constraint index {key!r} is not an integer") from e
-            if i == 0:
-                start = self._constraint_value(value, n, key)
-                batched |= start.dim() == 2
-            elif i in (-1, self.n_points - 1):
-                goal = self._constraint_value(value, n, key)
-                batched |= goal.dim() == 2
-            else:
-                raise ConstraintError(
-                    f"constraint index {key!r}: a DMP takes a start (index 0) and a goal (index -1 or "
-                    f"{self.n_points - 1}) only, no via-points")
-        if start.dim() == 2 and goal.dim() == 2 and start.shape[0] != goal.shape[0]:
-            raise ConstraintError(f"start batch {start.shape[0]} and goal batch {goal.shape[0]} differ")
+        sg = parse_start_goal(constraints, self.n_points, self.demo_.shape[1], learner="a DMP", dtype=self.dtype,
+                              device=self.weights_.device)
+        start = self.demo_[0] if sg.start is None else sg.start
+        goal = self.demo_[-1] if sg.goal is None else sg.goal
         X = self.rollout(start, goal)
-        return X if batched else X[0]
+        return X if sg.batched else X[0]

@@ -10,9 +10,11 @@ enters the E- and M-steps with the weight ``w_j`` of its demonstration::
     pi_k  = W_k / sum_n w_n,   mu_k = sum_n w_n r_nk z_n / W_k,
     S_k   = sum_n w_n r_nk (z_n - mu_k)(z_n - mu_k)^T / W_k + regulariser
 
-which is :func:`tlfsd_torch.gmm.fit_gmm` with ``sample_weight`` (a weight of 2 counts exactly like
-the demonstration recorded twice). The reproduction is the GMR mean ``E[x | t]`` over the phase
-``t = linspace(0, 1, n_points)`` (:func:`tlfsd_torch.gmr.gmr`).
+which is :func:`tlfsd_torch.mixture.fit_trajectory_gmm` with per-demonstration ``sample_weight``
+(one data set, every point of demonstration ``j`` weighing ``w_j``; a weight of 2 counts exactly
+like the demonstration recorded twice) and the relative regulariser of
+:func:`tlfsd_torch.mixture.fit_gmm`. The reproduction is the GMR mean ``E[x | t]`` over the phase
+``t = linspace(0, 1, n_points)`` (:func:`tlfsd_torch.mixture.gmr`), shape (n_points, n), data units.
 
 Default weights follow the TLFSD paper's code for the pushing experiment: demonstration ``n``
 (1-based, in the order given, which should be the recording order) gets ``n**4 / 10``. Only the
@@ -35,10 +37,10 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
-from ..errors import ConstraintError, InputError, NoDemonstrationsError, NonFiniteInputError, NotFittedError
-from ..gmm import GMMParams, fit_gmm, select_n_components
-from ..gmr import gmr
+from ..errors import InputError, NoDemonstrationsError, NonFiniteInputError, NotFittedError
+from ..mixture import GMMParams, fit_trajectory_gmm, gmr
 from ..preprocess import Resampler, as_demo_set, phase
+from .base import parse_start_goal
 
 __all__ = ["GMRwEM", "paper_wem_weights"]
 
@@ -64,7 +66,7 @@ class GMRwEM:
     max_components : int
         Largest candidate of ``"bic"``.
     reg_covar : float
-        Relative covariance regulariser of :func:`~tlfsd_torch.gmm.fit_gmm`.
+        Relative covariance regulariser of :func:`~tlfsd_torch.mixture.fit_gmm`.
     covariance : {"moment", "paper"}
         GMR covariance formula (kept in :attr:`covariance_` after :meth:`reproduce`).
     constraint_mode : {"warn", "shift"}
@@ -72,7 +74,7 @@ class GMRwEM:
     resample : {"time", "arclength"} or callable
         Resampler of the demonstrations (default ``"time"``: GMR is indexed by time).
     gmm_kwargs : dict, optional
-        Further keyword arguments of :func:`~tlfsd_torch.gmm.fit_gmm` (``max_iter``, ``tol``, ...).
+        Further keyword arguments of :func:`~tlfsd_torch.mixture.fit_gmm` (``max_iter``, ``tol``, ...).
     include_failed : bool
         Default False: ``failed`` demonstrations are ignored (wEM knows no failures). True: they
         are treated as older demonstrations recorded before the successful ones (the order of the
@@ -144,14 +146,9 @@ class GMRwEM:
         if bool((w < 0).any()) or not bool((w > 0).any()):
             raise InputError("demonstration weights must be nonnegative with at least one positive")
         t = phase(T, dtype=self.dtype, device=demos.device)
-        X = torch.cat([t[None, :, None].expand(M, T, 1), demos], dim=-1).reshape(M * T, n + 1)
-        sw = w[:, None].expand(M, T).reshape(-1)
-        kw = dict(reg_covar=self.reg_covar, dtype=self.dtype, **self.gmm_kwargs)
-        if self.n_components == "bic":
-            p = fit_gmm(X, list(range(1, self.max_components + 1)), sample_weight=sw, **kw)
-            p = select_n_components(p, "bic")
-        else:
-            p = fit_gmm(X, self.n_components, sample_weight=sw, **kw)
+        p = fit_trajectory_gmm([demos], t, n_components=self.n_components, k_range=(1, self.max_components),
+                               reg_covar=self.reg_covar, points_per_demo=None, isotropic=False, sample_weight=[w],
+                               dtype=self.dtype, **self.gmm_kwargs)
         self.params_ = p
         self.demo_weights_ = w
         self.n_dims_ = n
@@ -181,26 +178,12 @@ class GMRwEM:
         return self._shift(mean, t, constraints)
 
     def _shift(self, mean: Tensor, t: Tensor, constraints: dict) -> Tensor:
-        n = mean.shape[-1]
-        start, goal = mean[0], mean[-1]
-        batched = False
-        for key, value in constraints.items():
-            i = int(key)
-            v = torch.as_tensor(value, dtype=self.dtype, device=mean.device)
-            if v.dim() == 0 or v.dim() > 2 or v.shape[-1] != n:
-                raise ConstraintError(f"constraint at index {key} must have shape ({n},) or (B, {n}), "
-                                      f"got {tuple(v.shape)}")
-            if not bool(torch.isfinite(v).all()):
-                raise NonFiniteInputError(f"constraint at index {key} holds NaN or inf")
-            batched |= v.dim() == 2
-            if i == 0:
-                start = v
-            elif i in (-1, self.n_points - 1):
-                goal = v
-            else:
-                raise ConstraintError(f"constraint index {key}: the 'shift' mode of GMR-wEM moves the start "
-                                      "(0) and the end (-1) only")
+        """Add the linear ramp that moves the ends of ``mean`` (T, n) onto the constrained start and goal."""
+        sg = parse_start_goal(constraints, self.n_points, mean.shape[-1], learner="the 'shift' mode of GMR-wEM",
+                              dtype=self.dtype, device=mean.device)
+        start = mean[0] if sg.start is None else sg.start
+        goal = mean[-1] if sg.goal is None else sg.goal
         ds = torch.atleast_2d(start - mean[0])[:, None, :]
         dg = torch.atleast_2d(goal - mean[-1])[:, None, :]
         out = mean + (1 - t)[:, None] * ds + t[:, None] * dg
-        return out if batched else out[0]
+        return out if sg.batched else out[0]

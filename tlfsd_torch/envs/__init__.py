@@ -1,7 +1,8 @@
 """Gymnasium environments in which a TLFSD reproduction is a policy (needs ``gymnasium``).
 
-Registered ids (call :func:`register_envs`; importing :mod:`tlfsd_torch` does it when gymnasium
-is installed):
+Registered ids (importing :mod:`tlfsd_torch.envs` registers them; :func:`register_envs` does it
+again, idempotently; importing :mod:`tlfsd_torch` alone registers nothing and does not import
+gymnasium):
 
 ``tlfsd_torch/PointReach2D-v0``, ``tlfsd_torch/PointReach3D-v0``
     :class:`PointReachEnv`: a point reaching a goal past a hidden box.
@@ -9,12 +10,16 @@ is installed):
     :class:`UR5eReachEnv`: a kinematic UR5e driven in joint space whose tool must reach a goal
     past a hidden box (needs :mod:`tlfsd_torch.kinematics`).
 
+Gymnasium 1.x loads no plugins at import, so a fresh process names the module in the id
+(Gymnasium's ``"module:id"`` form, which imports the module first), or imports it:
+
+>>> import gymnasium as gym                                                      # doctest: +SKIP
+>>> env = gym.make("tlfsd_torch.envs:tlfsd_torch/PointReach2D-v0")              # doctest: +SKIP
+>>> import tlfsd_torch.envs; env = gym.make("tlfsd_torch/PointReach2D-v0")      # doctest: +SKIP
+
 Every env: ``Dict`` observation with ``"agent_pos"`` (planning state, float64) and ``"phase"``
 (step / horizon), action = the next target state, ``info["is_success"]``, a TimeLimit of
 ``horizon + horizon // 5`` steps, ``rgb_array`` rendering. See :mod:`tlfsd_torch.envs.base`.
-
->>> import gymnasium as gym, tlfsd_torch.envs as te                      # doctest: +SKIP
->>> te.register_envs(); env = gym.make("tlfsd_torch/PointReach2D-v0")     # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -61,3 +66,6 @@ def __getattr__(name: str):
 
         return UR5eReachEnv
     raise AttributeError(name)
+
+
+register_envs()

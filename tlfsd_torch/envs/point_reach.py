@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..tasks import Box
+from ..geometry import Box
 from .base import ReachEnv
 
 __all__ = ["PointReachEnv", "default_obstacle"]

@@ -25,8 +25,8 @@ import torch
 from gymnasium import spaces
 
 from ..errors import InputError
+from ..geometry import Box
 from ..kinematics import UR5E_DH, UR5e
-from ..tasks import Box
 from .base import ReachEnv, sample_ball
 
 __all__ = ["UR5eReachEnv"]
@@ -41,17 +41,7 @@ def _shared_robot() -> UR5e:
     return UR5e(base_frame="base_link")
 
 
-_NOMINAL: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _nominal_joints(env: UR5eReachEnv, a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """Joints of the nominal start and of the goal (cached per layout: every vector sub-env asks)."""
-    if (a, b) not in _NOMINAL:
-        q_a = env._ik(np.array(a)[None])[0]
-        q_b = env._ik(np.stack([np.array(a), np.array(b)]), dense=True)[-1]
-        _NOMINAL[(a, b)] = (q_a, q_b)
-    q_a, q_b = _NOMINAL[(a, b)]
-    return q_a.copy(), q_b.copy()
+_NOMINAL: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (start, goal) -> their joints (_nominal_joints)
 
 
 def _dh_positions(Q: np.ndarray) -> np.ndarray:
@@ -115,7 +105,7 @@ class UR5eReachEnv(ReachEnv):
             raise InputError(f"substeps must be a positive int, got {substeps!r}")
         self.substeps = substeps
         self.cartesian_radius = float(start_radius)
-        q_a, q_b = _nominal_joints(self, tuple(self.start_position), tuple(self.goal_position))
+        q_a, q_b = self._nominal_joints(tuple(self.start_position), tuple(self.goal_position))
         self._q_a = q_a
         # guard: the NumPy FK of the env agrees with the kinematics module's (pytorch-kinematics) FK
         q_test = np.stack([q_a, q_b, q_a + 0.3])
@@ -128,6 +118,15 @@ class UR5eReachEnv(ReachEnv):
         self.start_radius = float(start_radius)  # Cartesian (m): the tool start ball
 
     # ------------------------------------------------------------------ kinematics
+    def _nominal_joints(self, a: tuple, b: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """Joints of the nominal start and of the goal (cached per layout: every vector sub-env asks)."""
+        if (a, b) not in _NOMINAL:
+            q_a = self._ik(np.array(a)[None])[0]
+            q_b = self._ik(np.stack([np.array(a), np.array(b)]), dense=True)[-1]
+            _NOMINAL[(a, b)] = (q_a, q_b)
+        q_a, q_b = _NOMINAL[(a, b)]
+        return q_a.copy(), q_b.copy()
+
     def _ik(self, P: np.ndarray, dense: bool = False) -> np.ndarray:
         """Joint trajectory ``(T, 6)`` for tool positions ``(T, 3)`` (tool down, start branch)."""
         P = np.asarray(P, dtype=np.float64)

@@ -11,46 +11,10 @@ Needs the ``kinematics`` extra (pytorch-kinematics).
 Frame conventions are documented in :mod:`tlfsd_torch.kinematics.ur5e` and in ``ur5e.urdf``.
 """
 
-from .exceptions import (
-    DiscontinuityError,
-    IKError,
-    JointLimitError,
-    KinematicsError,
-    UnreachableError,
-    VelocityLimitError,
-)
-from .timing import UR5E_MAX_JOINT_VELOCITY, JointTrajectory, time_parameterize
-from .ur5e import (
-    HOME,
-    JOINT_NAMES,
-    UR5E_DH,
-    IKResult,
-    IKStatus,
-    UR5e,
-    dh_transform,
-    rotation_angle,
-    tool_down,
-    urdf_text,
-)
+# The public names are those of the submodules' own ``__all__`` (listed once, there).
+from . import exceptions, timing, ur5e
+from .exceptions import *  # noqa: F403
+from .timing import *  # noqa: F403
+from .ur5e import *  # noqa: F403
 
-__all__ = [
-    "UR5e",
-    "IKResult",
-    "IKStatus",
-    "JointTrajectory",
-    "time_parameterize",
-    "tool_down",
-    "urdf_text",
-    "dh_transform",
-    "rotation_angle",
-    "UR5E_DH",
-    "UR5E_MAX_JOINT_VELOCITY",
-    "JOINT_NAMES",
-    "HOME",
-    "KinematicsError",
-    "IKError",
-    "UnreachableError",
-    "JointLimitError",
-    "DiscontinuityError",
-    "VelocityLimitError",
-]
+__all__ = ur5e.__all__ + timing.__all__ + exceptions.__all__

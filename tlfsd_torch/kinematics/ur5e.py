@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from importlib import resources
@@ -356,12 +357,18 @@ class UR5e:
         return t
 
     def _joints(self, q: Any) -> Tensor:
-        t = torch.as_tensor(q, dtype=self.dtype) if not isinstance(q, Tensor) else q
+        return self._as_input(q, lambda t: t.ndim > 0 and t.shape[-1] == 6,
+                              "joint angles must have shape (..., 6)", "joint angles hold NaN or inf")
+
+    def _as_input(self, x: Any, shape_ok: Callable[[Tensor], bool], shape_error: str, nan_error: str) -> Tensor:
+        """``x`` as a tensor of the robot's dtype and device; ``DimensionMismatchError(shape_error + ", got
+        <shape>")`` unless ``shape_ok(x)``, ``NonFiniteInputError(nan_error)`` where it holds NaN or inf."""
+        t = torch.as_tensor(x, dtype=self.dtype) if not isinstance(x, Tensor) else x
         t = t.to(device=self.device, dtype=self.dtype)
-        if t.ndim == 0 or t.shape[-1] != 6:
-            raise DimensionMismatchError(f"joint angles must have shape (..., 6), got {tuple(t.shape)}")
+        if not shape_ok(t):
+            raise DimensionMismatchError(f"{shape_error}, got {tuple(t.shape)}")
         if not bool(torch.isfinite(t).all()):
-            raise NonFiniteInputError("joint angles hold NaN or inf")
+            raise NonFiniteInputError(nan_error)
         return t
 
     def __repr__(self) -> str:
@@ -383,27 +390,21 @@ class UR5e:
             Homogeneous transform of the tool (``tool0`` + ``tool_offset``) in ``base_frame`` (m).
             Differentiable in ``q`` (pytorch-kinematics' analytic backward).
         """
-        q = self._joints(q)
-        lead = q.shape[:-1]
-        qf = q.reshape(-1, 6)
-        if qf.shape[0] == 0:
-            return q.new_zeros(*lead, 4, 4)
+        return self._per_configuration(q, self._fk_flat, (4, 4))
+
+    def _fk_flat(self, qf: Tensor) -> Tensor:
+        """Tool poses ``(N, 4, 4)`` of flat joints ``(N, 6)``."""
         T = self.chain.forward_kinematics(qf).get_matrix()
         if self.tool is not None:
             T = T @ self.tool
-        return T.reshape(*lead, 4, 4)
+        return T
 
     def fk_position(self, q: Any) -> Tensor:
         """Tool positions ``(..., 3)`` (m) in ``base_frame`` for joints ``(..., 6)`` (rad)."""
         return self.fk(q)[..., :3, 3]
 
     def jacobian(self, q: Any) -> Tensor:
-        """Geometric Jacobian at the tool point.
-
-        Parameters
-        ----------
-        q : array-like (..., 6)
-            Joint angles (rad).
+        """Geometric Jacobian at the tool point, for joint angles ``q`` ``(..., 6)`` (rad).
 
         Returns
         -------
@@ -411,18 +412,24 @@ class UR5e:
             Rows 0-2: linear velocity of the tool point (m/s per rad/s), rows 3-5: angular velocity
             (rad/s per rad/s), both in ``base_frame`` axes; column j is joint j.
         """
+        return self._per_configuration(q, self._jacobian_flat, (6, 6))
+
+    def _jacobian_flat(self, qf: Tensor) -> Tensor:
+        """Jacobians ``(N, 6, 6)`` of flat joints ``(N, 6)``."""
+        if self.tool is None:
+            return self.chain.jacobian(qf)
+        import pytorch_kinematics.transforms as tf
+
+        return self.chain.jacobian(qf, locations=tf.Transform3d(matrix=self.tool.unsqueeze(0)))
+
+    def _per_configuration(self, q: Any, fn: Any, tail: tuple[int, int]) -> Tensor:
+        """``fn`` applied to joints ``q`` ``(..., 6)`` flattened to ``(N, 6)``; its ``(N, *tail)`` result reshaped."""
         q = self._joints(q)
         lead = q.shape[:-1]
         qf = q.reshape(-1, 6)
         if qf.shape[0] == 0:
-            return q.new_zeros(*lead, 6, 6)
-        if self.tool is None:
-            J = self.chain.jacobian(qf)
-        else:
-            import pytorch_kinematics.transforms as tf
-
-            J = self.chain.jacobian(qf, locations=tf.Transform3d(matrix=self.tool.unsqueeze(0)))
-        return J.reshape(*lead, 6, 6)
+            return q.new_zeros(*lead, *tail)
+        return fn(qf).reshape(*lead, *tail)
 
     # ------------------------------------------------------------------ closed-form IK
     def ik_solutions(self, pose: Any, q6_ref: Any = None) -> tuple[Tensor, Tensor]:
@@ -444,12 +451,8 @@ class UR5e:
         valid : Tensor (..., 8) bool
             The branch exists (the pose is within reach for that shoulder/wrist choice).
         """
-        T = torch.as_tensor(pose, dtype=self.dtype) if not isinstance(pose, Tensor) else pose
-        T = T.to(device=self.device, dtype=self.dtype)
-        if T.ndim < 2 or T.shape[-2:] != (4, 4):
-            raise DimensionMismatchError(f"pose must have shape (..., 4, 4), got {tuple(T.shape)}")
-        if not bool(torch.isfinite(T).all()):
-            raise NonFiniteInputError("pose holds NaN or inf")
+        T = self._as_input(pose, lambda t: t.ndim >= 2 and t.shape[-2:] == (4, 4),
+                           "pose must have shape (..., 4, 4)", "pose holds NaN or inf")
         lead = T.shape[:-2]
         T = T.reshape(-1, 4, 4)
         N = T.shape[0]
@@ -461,47 +464,8 @@ class UR5e:
         T0 = self._to_dh @ T
         if self.tool is not None:
             T0 = T0 @ _inv_h(self.tool)
-        d1, d4, d5, d6 = UR5E_DH["d"][0], UR5E_DH["d"][3], UR5E_DH["d"][4], UR5E_DH["d"][5]
-        a2, a3 = UR5E_DH["a"][1], UR5E_DH["a"][2]
-        x6, y6, z6, p = T0[:, :3, 0], T0[:, :3, 1], T0[:, :3, 2], T0[:, :3, 3]
-        # q1: the wrist centre p5 = p - d6 z6 must lie at distance d4 from the plane of joints 2-4,
-        # whose normal is z1 = (sin q1, -cos q1, 0): r sin(q1 - phi) = d4 -> two shoulder branches.
-        p5 = p - d6 * z6
-        r = torch.hypot(p5[:, 0], p5[:, 1])
-        shoulder_ok = r >= d4
-        s = torch.asin((d4 / r.clamp_min(1e-300)).clamp(max=1.0))
-        phi = torch.atan2(p5[:, 1], p5[:, 0])
-        q1 = torch.stack([phi + s, phi + math.pi - s], dim=-1)  # (N, 2)
-        s1, c1 = torch.sin(q1), torch.cos(q1)
-
-        def dot_z1(v: Tensor) -> Tensor:  # (N, 3) -> (N, 2): v . z1 for both shoulder branches
-            return v[:, 0:1] * s1 - v[:, 1:2] * c1
-
-        # q5: z6 . z1 = cos q5 -> two wrist branches
-        c5 = dot_z1(z6).clamp(-1.0, 1.0)
-        q5 = torch.stack([torch.acos(c5), -torch.acos(c5)], dim=-1)  # (N, 2, 2)
-        s5 = torch.sin(q5)
-        # q6: z1 in tool0 axes is (s5 c6, -s5 s6, c5)
-        xz, yz = dot_z1(x6).unsqueeze(-1), dot_z1(y6).unsqueeze(-1)
-        singular = s5.abs() < 1e-10
-        sg = torch.where(s5 < 0, -1.0, 1.0).to(self.dtype)
-        q6 = torch.atan2(-yz * sg, xz * sg)
-        q6 = torch.where(singular, ref6.view(N, 1, 1).expand_as(q6), q6)
-        # planar 3R (joints 2-4): T14 = A1^-1 T06 A6^-1 A5^-1
-        Q1 = q1.unsqueeze(-1).expand_as(q5)
-        A1 = dh_transform(Q1, d1, 0.0, math.pi / 2)
-        A5 = dh_transform(q5, d5, 0.0, -math.pi / 2)
-        A6 = dh_transform(q6, d6, 0.0, 0.0)
-        T14 = _inv_h(A1) @ T0.view(N, 1, 1, 4, 4) @ _inv_h(A6) @ _inv_h(A5)  # (N, 2, 2, 4, 4)
-        px, py = T14[..., 0, 3], T14[..., 1, 3]  # frame 3's origin in frame 1 (d4 runs along z1)
-        c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-        elbow_ok = c3.abs() <= 1.0 + 1e-10  # rounding at full stretch; the FK check catches the rest
-        acos3 = torch.acos(c3.clamp(-1.0, 1.0))
-        q3 = torch.stack([acos3, -acos3], dim=-1)  # (N, 2, 2, 2)
-        s3, cc3 = torch.sin(q3), torch.cos(q3)
-        q2 = torch.atan2(py, px).unsqueeze(-1) - torch.atan2(a3 * s3, a2 + a3 * cc3)
-        q234 = torch.atan2(T14[..., 1, 0], T14[..., 0, 0]).unsqueeze(-1)
-        q4 = q234 - q2 - q3
+        q1, q5, q6, shoulder_ok = _shoulder_and_wrist(T0, ref6)
+        q2, q3, q4, elbow_ok = _planar_3r(T0, q1, q5, q6)
         shape = q3.shape
         q = torch.stack(
             [
@@ -526,12 +490,8 @@ class UR5e:
                 f"orientation must be None/'down', a (3, 3) rotation or per-point (..., T, 3, 3); got {orientation!r}"
             )
         else:
-            R = torch.as_tensor(orientation, dtype=self.dtype) if not isinstance(orientation, Tensor) else orientation
-            R = R.to(device=self.device, dtype=self.dtype)
-        if R.ndim < 2 or R.shape[-2:] != (3, 3):
-            raise DimensionMismatchError(f"orientation must be (3, 3) or (..., T, 3, 3), got {tuple(R.shape)}")
-        if not bool(torch.isfinite(R).all()):
-            raise NonFiniteInputError("orientation holds NaN or inf")
+            R = self._as_input(orientation, lambda t: t.ndim >= 2 and t.shape[-2:] == (3, 3),
+                               "orientation must be (3, 3) or (..., T, 3, 3)", "orientation holds NaN or inf")
         try:
             R = R.expand(*lead, 3, 3)
         except RuntimeError as e:
@@ -611,75 +571,26 @@ class UR5e:
         """
         if on_failure not in ("raise", "report"):
             raise InputError(f"on_failure must be 'raise' or 'report', got {on_failure!r}")
-        P = torch.as_tensor(positions, dtype=self.dtype) if not isinstance(positions, Tensor) else positions
-        P = P.to(device=self.device, dtype=self.dtype)
-        if P.ndim not in (2, 3) or P.shape[-1] != 3:
-            raise DimensionMismatchError(f"positions must have shape (T, 3) or (B, T, 3), got {tuple(P.shape)}")
-        if P.shape[-2] == 0:
-            raise InputError("positions holds no points")
-        if not bool(torch.isfinite(P).all()):
-            raise NonFiniteInputError("positions hold NaN or inf")
-        for name, v in (("position_tol", position_tol), ("orientation_tol", orientation_tol)):
-            if not (math.isfinite(v) and v > 0):
-                raise InputError(f"{name} must be a positive number, got {v!r}")
-        if max_joint_step is not None and not (math.isfinite(max_joint_step) and max_joint_step > 0):
-            raise InputError(f"max_joint_step must be positive or None, got {max_joint_step!r}")
+        P = self._positions(positions, max_joint_step, position_tol, orientation_tol)
         single = P.ndim == 2
         P = P.unsqueeze(0) if single else P
         B, T, _ = P.shape
-        R = self._orientations(orientation, torch.Size((B, T)) if not single else torch.Size((T,)))
-        R = R.unsqueeze(0) if single else R
-        poses = torch.zeros(B, T, 4, 4, dtype=self.dtype, device=self.device)
-        poses[..., :3, :3] = R
-        poses[..., :3, 3] = P
-        poses[..., 3, 3] = 1.0
+        poses = self._target_poses(P, orientation, single)
         q6_ref = None
         if seed is not None:
             q6_ref = self._seed(seed, B, None, None)[:, 5:6].expand(B, T)
         sols, valid = self.ik_solutions(poses, q6_ref=q6_ref)  # (B, T, 8, 6), (B, T, 8)
         reachable = valid.any(-1)
         seed_t = self._seed(seed, B, sols[:, 0], valid[:, 0])
-
-        # Greedy continuation: nearest branch to the previous valid point. Sequential in T (the choice
-        # depends on the previous one) but batched over B and the 8 branches; the wrapped difference
-        # added to the reference is the unwrapping.
-        joints = torch.empty(B, T, 6, dtype=self.dtype, device=self.device)
-        step = torch.zeros(B, T, dtype=self.dtype, device=self.device)
-        ref = seed_t
-        ar = torch.arange(B, device=self.device)
-        inf = torch.tensor(float("inf"), dtype=self.dtype, device=self.device)
-        for t in range(T):
-            d = _wrap(sols[:, t] - ref.unsqueeze(1))  # (B, 8, 6)
-            cost = torch.where(valid[:, t], (d * d).sum(-1), inf)
-            dk = d[ar, cost.argmin(-1)]
-            qt = ref + dk
-            ok_t = reachable[:, t]
-            joints[:, t] = qt
-            if t > 0:  # the seed only selects the branch: the first point may lie far from it
-                step[:, t] = dk.abs().amax(-1)
-            ref = torch.where(ok_t.unsqueeze(-1), qt, ref)
-
+        joints, step = _continue_branches(sols, valid, reachable, seed_t)
         if seed is None:
-            # Without a seed the 2 pi representative of each joint is free (FK is 2 pi periodic): centre
-            # each joint's range over the trajectory between its limits, so that a path that fits the
-            # limits is not refused only because it started near one of them.
-            big = torch.tensor(float("inf"), dtype=self.dtype, device=self.device)
-            r3 = reachable.unsqueeze(-1)
-            hi = torch.where(r3, joints, -big).amax(1)
-            lo = torch.where(r3, joints, big).amin(1)
-            mid = torch.where(torch.isfinite(hi) & torch.isfinite(lo), 0.5 * (hi + lo), 0.0)
-            shift = _TWO_PI * torch.round((0.5 * (self.lower + self.upper) - mid) / _TWO_PI)  # (B, 6)
+            shift = self._centring_shift(joints, reachable)
             joints = joints + shift.unsqueeze(1)
             seed_t = seed_t + shift
         within = ((joints >= self.lower - 1e-12) & (joints <= self.upper + 1e-12)).all(-1)
-        status = torch.full((B, T), int(IKStatus.OK), dtype=torch.int64, device=self.device)
-        pos_err, rot_err, joints = self._verify(joints, poses, reachable, position_tol, orientation_tol)
-        converged = (pos_err <= position_tol) & (rot_err <= orientation_tol)
-        status[reachable & ~converged] = int(IKStatus.NOT_CONVERGED)
-        if max_joint_step is not None:
-            status[reachable & converged & (step > max_joint_step)] = int(IKStatus.DISCONTINUOUS)
-        status[reachable & ~within] = int(IKStatus.JOINT_LIMIT)
-        status[~reachable] = int(IKStatus.UNREACHABLE)
+        pos_err, rot_err, joints = self.verify_solutions(joints, poses, reachable, position_tol=position_tol,
+                                                         orientation_tol=orientation_tol)
+        status = _ik_status(reachable, within, pos_err, rot_err, step, max_joint_step, position_tol, orientation_tol)
         okm = status == IKStatus.OK
         pos_err = torch.where(reachable, pos_err, torch.nan)
         rot_err = torch.where(reachable, rot_err, torch.nan)
@@ -693,10 +604,82 @@ class UR5e:
             raise self._failure(res, P, raw, max_joint_step, position_tol, orientation_tol)
         return res
 
-    def _verify(self, joints, poses, reachable, position_tol, orientation_tol):
-        """FK errors of the chosen solutions (pytorch-kinematics), with a few damped least-squares
-        steps on the points that miss the tolerance (only expected next to singularities)."""
-        B, T, _ = joints.shape
+    def _positions(self, positions: Any, max_joint_step: float | None, position_tol: float,
+                   orientation_tol: float) -> Tensor:
+        """Check :meth:`trajectory_ik`'s positions ``(T, 3)`` / ``(B, T, 3)`` and tolerances; positions as a tensor."""
+        P = self._as_input(positions, lambda t: t.ndim in (2, 3) and t.shape[-1] == 3,
+                           "positions must have shape (T, 3) or (B, T, 3)", "positions hold NaN or inf")
+        if P.shape[-2] == 0:
+            raise InputError("positions holds no points")
+        for name, v in (("position_tol", position_tol), ("orientation_tol", orientation_tol)):
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name} must be a positive number, got {v!r}")
+        if max_joint_step is not None and not (math.isfinite(max_joint_step) and max_joint_step > 0):
+            raise InputError(f"max_joint_step must be positive or None, got {max_joint_step!r}")
+        return P
+
+    def _target_poses(self, P: Tensor, orientation: Any, single: bool) -> Tensor:
+        """Tool poses ``(B, T, 4, 4)`` from positions ``P`` ``(B, T, 3)`` and :meth:`trajectory_ik`'s orientation."""
+        B, T, _ = P.shape
+        R = self._orientations(orientation, torch.Size((B, T)) if not single else torch.Size((T,)))
+        R = R.unsqueeze(0) if single else R
+        poses = torch.zeros(B, T, 4, 4, dtype=self.dtype, device=self.device)
+        poses[..., :3, :3] = R
+        poses[..., :3, 3] = P
+        poses[..., 3, 3] = 1.0
+        return poses
+
+    def _centring_shift(self, joints: Tensor, reachable: Tensor) -> Tensor:
+        """Multiples of 2 pi ``(B, 6)`` that centre each joint's range over a trajectory within its limits.
+
+        Without a seed the 2 pi representative of each joint is free (FK is 2 pi periodic): a path that
+        fits the limits is then not refused only because it started near one of them.
+        """
+        big = torch.tensor(float("inf"), dtype=self.dtype, device=self.device)
+        r3 = reachable.unsqueeze(-1)
+        hi = torch.where(r3, joints, -big).amax(1)
+        lo = torch.where(r3, joints, big).amin(1)
+        mid = torch.where(torch.isfinite(hi) & torch.isfinite(lo), 0.5 * (hi + lo), 0.0)
+        return _TWO_PI * torch.round((0.5 * (self.lower + self.upper) - mid) / _TWO_PI)  # (B, 6)
+
+    def verify_solutions(
+        self,
+        joints: Tensor,
+        poses: Tensor,
+        reachable: Tensor | None = None,
+        *,
+        position_tol: float = 1e-6,
+        orientation_tol: float = 1e-6,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Measure IK solutions with pytorch-kinematics' FK, polishing those that miss the tolerance.
+
+        Points whose FK misses ``position_tol`` or ``orientation_tol`` get 20 damped least-squares
+        steps on the Jacobian (only expected next to singularities: the closed form is exact).
+        :meth:`trajectory_ik` runs this on its chosen solutions.
+
+        Parameters
+        ----------
+        joints : Tensor (B, T, 6)
+            Joint angles (rad), in the robot's dtype and device.
+        poses : Tensor (B, T, 4, 4)
+            Target tool poses in ``base_frame`` (m).
+        reachable : Tensor (B, T) bool, optional
+            Points with a solution; the others are measured at zero joints and not polished.
+            Default: every point.
+        position_tol, orientation_tol : float
+            Tolerances (m, rad) below which a point is left as it is.
+
+        Returns
+        -------
+        position_error : Tensor (B, T)
+            ``|p_fk - p_target|`` (m) after polishing.
+        orientation_error : Tensor (B, T)
+            Angle of ``R_fk^T R_target`` (rad) after polishing.
+        joints : Tensor (B, T, 6)
+            The polished joint angles (zero where not reachable).
+        """
+        if reachable is None:
+            reachable = torch.ones(joints.shape[:-1], dtype=torch.bool, device=joints.device)
         q = torch.where(reachable.unsqueeze(-1), joints, 0.0)
 
         def errors(q):
@@ -784,3 +767,106 @@ def _rz4(q: float) -> np.ndarray:
     c, s = math.cos(q), math.sin(q)
     m[:2, :2] = [[c, -s], [s, c]]
     return m
+
+
+# Closed-form IK in two steps (UR5e: three parallel axes 2-4, the wrist offset d4 along z1).
+
+
+def _shoulder_and_wrist(T0: Tensor, ref6: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Joints 1, 5 and 6 of ``tool0`` poses ``T0`` ``(N, 4, 4)`` in DH frame 0.
+
+    Returns ``q1`` ``(N, 2)`` (shoulder branches), ``q5`` and ``q6`` ``(N, 2, 2)`` (shoulder x wrist
+    branches; ``q6 = ref6`` where the wrist is singular) and ``shoulder_ok`` ``(N,)``.
+    """
+    N = T0.shape[0]
+    d4, d6 = UR5E_DH["d"][3], UR5E_DH["d"][5]
+    x6, y6, z6, p = T0[:, :3, 0], T0[:, :3, 1], T0[:, :3, 2], T0[:, :3, 3]
+    # q1: the wrist centre p5 = p - d6 z6 must lie at distance d4 from the plane of joints 2-4,
+    # whose normal is z1 = (sin q1, -cos q1, 0): r sin(q1 - phi) = d4 -> two shoulder branches.
+    p5 = p - d6 * z6
+    r = torch.hypot(p5[:, 0], p5[:, 1])
+    shoulder_ok = r >= d4
+    s = torch.asin((d4 / r.clamp_min(1e-300)).clamp(max=1.0))
+    phi = torch.atan2(p5[:, 1], p5[:, 0])
+    q1 = torch.stack([phi + s, phi + math.pi - s], dim=-1)  # (N, 2)
+    s1, c1 = torch.sin(q1), torch.cos(q1)
+
+    def dot_z1(v: Tensor) -> Tensor:  # (N, 3) -> (N, 2): v . z1 for both shoulder branches
+        return v[:, 0:1] * s1 - v[:, 1:2] * c1
+
+    # q5: z6 . z1 = cos q5 -> two wrist branches
+    c5 = dot_z1(z6).clamp(-1.0, 1.0)
+    q5 = torch.stack([torch.acos(c5), -torch.acos(c5)], dim=-1)  # (N, 2, 2)
+    s5 = torch.sin(q5)
+    # q6: z1 in tool0 axes is (s5 c6, -s5 s6, c5)
+    xz, yz = dot_z1(x6).unsqueeze(-1), dot_z1(y6).unsqueeze(-1)
+    singular = s5.abs() < 1e-10
+    sg = torch.where(s5 < 0, -1.0, 1.0).to(T0.dtype)
+    q6 = torch.atan2(-yz * sg, xz * sg)
+    q6 = torch.where(singular, ref6.view(N, 1, 1).expand_as(q6), q6)
+    return q1, q5, q6, shoulder_ok
+
+
+def _planar_3r(T0: Tensor, q1: Tensor, q5: Tensor, q6: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Joints 2-4 (a planar 3R arm) for every shoulder/wrist branch: ``(N, 2, 2, 2)`` each (last: elbow
+    branch), and ``elbow_ok`` ``(N, 2, 2)``."""
+    N = T0.shape[0]
+    d1, d5, d6 = UR5E_DH["d"][0], UR5E_DH["d"][4], UR5E_DH["d"][5]
+    a2, a3 = UR5E_DH["a"][1], UR5E_DH["a"][2]
+    # T14 = A1^-1 T06 A6^-1 A5^-1
+    Q1 = q1.unsqueeze(-1).expand_as(q5)
+    A1 = dh_transform(Q1, d1, 0.0, math.pi / 2)
+    A5 = dh_transform(q5, d5, 0.0, -math.pi / 2)
+    A6 = dh_transform(q6, d6, 0.0, 0.0)
+    T14 = _inv_h(A1) @ T0.view(N, 1, 1, 4, 4) @ _inv_h(A6) @ _inv_h(A5)  # (N, 2, 2, 4, 4)
+    px, py = T14[..., 0, 3], T14[..., 1, 3]  # frame 3's origin in frame 1 (d4 runs along z1)
+    c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+    elbow_ok = c3.abs() <= 1.0 + 1e-10  # rounding at full stretch; the FK check catches the rest
+    acos3 = torch.acos(c3.clamp(-1.0, 1.0))
+    q3 = torch.stack([acos3, -acos3], dim=-1)  # (N, 2, 2, 2)
+    s3, cc3 = torch.sin(q3), torch.cos(q3)
+    q2 = torch.atan2(py, px).unsqueeze(-1) - torch.atan2(a3 * s3, a2 + a3 * cc3)
+    q234 = torch.atan2(T14[..., 1, 0], T14[..., 0, 0]).unsqueeze(-1)
+    q4 = q234 - q2 - q3
+    return q2, q3, q4, elbow_ok
+
+
+def _continue_branches(sols: Tensor, valid: Tensor, reachable: Tensor, seed: Tensor) -> tuple[Tensor, Tensor]:
+    """Greedy continuation along each trajectory: at every point the branch nearest to the previous valid point.
+
+    Sequential in T (the choice depends on the previous one) but batched over B and the 8 branches;
+    the wrapped difference added to the reference is the unwrapping. ``sols`` ``(B, T, 8, 6)``,
+    ``valid`` ``(B, T, 8)``, ``reachable`` ``(B, T)``, ``seed`` ``(B, 6)``. Returns the joints
+    ``(B, T, 6)`` and the largest joint step from the previous reference ``(B, T)`` (0 at ``t = 0``).
+    """
+    B, T = sols.shape[:2]
+    joints = torch.empty(B, T, 6, dtype=sols.dtype, device=sols.device)
+    step = torch.zeros(B, T, dtype=sols.dtype, device=sols.device)
+    ref = seed
+    ar = torch.arange(B, device=sols.device)
+    inf = torch.tensor(float("inf"), dtype=sols.dtype, device=sols.device)
+    for t in range(T):
+        d = _wrap(sols[:, t] - ref.unsqueeze(1))  # (B, 8, 6)
+        cost = torch.where(valid[:, t], (d * d).sum(-1), inf)
+        dk = d[ar, cost.argmin(-1)]
+        qt = ref + dk
+        ok_t = reachable[:, t]
+        joints[:, t] = qt
+        if t > 0:  # the seed only selects the branch: the first point may lie far from it
+            step[:, t] = dk.abs().amax(-1)
+        ref = torch.where(ok_t.unsqueeze(-1), qt, ref)
+    return joints, step
+
+
+def _ik_status(reachable: Tensor, within: Tensor, pos_err: Tensor, rot_err: Tensor, step: Tensor,
+               max_joint_step: float | None, position_tol: float, orientation_tol: float) -> Tensor:
+    """:class:`IKStatus` codes ``(B, T)``; where several apply, the later in this order wins:
+    NOT_CONVERGED, DISCONTINUOUS, JOINT_LIMIT, UNREACHABLE."""
+    status = torch.full(reachable.shape, int(IKStatus.OK), dtype=torch.int64, device=reachable.device)
+    converged = (pos_err <= position_tol) & (rot_err <= orientation_tol)
+    status[reachable & ~converged] = int(IKStatus.NOT_CONVERGED)
+    if max_joint_step is not None:
+        status[reachable & converged & (step > max_joint_step)] = int(IKStatus.DISCONTINUOUS)
+    status[reachable & ~within] = int(IKStatus.JOINT_LIMIT)
+    status[~reachable] = int(IKStatus.UNREACHABLE)
+    return status

@@ -57,6 +57,89 @@ def wem_weights(reading: str, n_failed: int, n_successful: int) -> tuple[list[fl
     raise ValueError(f"unknown wEM reading {reading!r}; choose one of {WEM_READINGS}")
 
 
+# the rows the claims are about
+TLFSD_ROW = "TLFSD, 3 failed + 1 successful"
+WEM_1_ROW = "wEM, 1 successful, failed as older demos"
+WEM_3_ROW = "wEM, 3 successful, failed as older demos"
+
+
+def _tlfsd_rows(S, F, T: int, cons) -> tuple[dict[str, np.ndarray], dict[str, str], TLFSD, float, float]:
+    """TLFSD on 3 failed + 1 successful, default and fixed strengths: ``(X, settings, model, eta, eta*)``."""
+    recs: dict[str, np.ndarray] = {}
+    info_rows: dict[str, str] = {}
+    m = TLFSD(n_points=T, resample="time").fit(successful=S[:1], failed=F)
+    X, info = m.reproduce(cons, return_info=True)
+    eta, eta_c = float(info["eta"]), float(info["eta_critical"])
+    recs[TLFSD_ROW] = to_np(X)
+    info_rows[TLFSD_ROW] = f"default (eta = {eta:.3g}, eta* = {eta_c:.3g})"
+    for f in TLFSD_STRENGTHS:
+        k = f"{TLFSD_ROW}, failure_strength {f}"
+        mf = TLFSD(n_points=T, resample="time", failure_strength=f).fit(successful=S[:1], failed=F)
+        recs[k] = to_np(mf.reproduce(cons))
+        info_rows[k] = f"eta = {f} eta*"
+    return recs, info_rows, m, eta, eta_c
+
+
+def _wem_rows(S, F, T: int, recs: dict, info_rows: dict) -> None:
+    """GMR-wEM with 1 and 3 successful demos under every reading of the weights, added to ``recs``."""
+    with warnings.catch_warnings():
+        # GMR-wEM takes no constraints; none are passed, but the paper's 6 components may warn on EM
+        warnings.simplefilter("ignore")
+        for ns in (1, 3):
+            for reading in WEM_READINGS:
+                w, inc = wem_weights(reading, F.shape[0], ns)
+                k = f"wEM, {ns} successful, {reading}"
+                recs[k] = to_np(GMRwEM(T, 6, weights=w, include_failed=inc).fit(S[:ns], failed=F).reproduce())
+                info_rows[k] = "weights " + ", ".join(f"{x:g}" for x in w)
+
+
+def _claims(tails: dict, level: dict, band: tuple[float, float], eta: float, eta_c: float) -> list[Claim]:
+    """The three claims of Fig. 2(b)-(c) from the tails' y ranges and the level verdicts."""
+    lo, hi = band
+
+    def tl(k: str) -> str:
+        a, b = tails[k]
+        return f"tail y in [{a:.3f}, {b:.3f}], band [{lo:.3f}, {hi:.3f}]"
+
+    def lv(k: str) -> str:
+        return "level" if level[k] else "not level"
+
+    others1 = "; ".join(f"{r}: {lv(f'wEM, 1 successful, {r}')} ({tl(f'wEM, 1 successful, {r}')})"
+                        for r in WEM_READINGS[1:])
+    return [
+        Claim("TLFSD with 3 failed + 1 successful ends level without iteration", level[TLFSD_ROW],
+              f"{tl(TLFSD_ROW)}; eta = {eta:.3g} of eta* = {eta_c:.3g}: the trust region gives the failed set "
+              f"{'no' if eta == 0 else 'little'} weight here, so the reproduction follows the one successful demo; "
+              + "; ".join(f"with failure_strength {f} the tail is pushed down, away from the failed demos: "
+                          f"{lv(f'{TLFSD_ROW}, failure_strength {f}')}" for f in TLFSD_STRENGTHS)),
+        Claim("wEM with 1 successful does not end level (failed demos as older demos, weights n**4/10)",
+              not level[WEM_1_ROW], f"{tl(WEM_1_ROW)}. Other readings of the paper's weights: {others1}"),
+        Claim("wEM with 3 successful ends level (failed demos as older demos, weights n**4/10)", level[WEM_3_ROW],
+              f"{tl(WEM_3_ROW)}; " + "; ".join(f"{r}: {lv(f'wEM, 3 successful, {r}')}" for r in WEM_READINGS[1:])),
+    ]
+
+
+def _notes(tails: dict, band: tuple[float, float]) -> list[str]:
+    lo, hi = band
+
+    def out_by(k: str) -> str:
+        a, b = tails[k]
+        return f"{max(lo - a, 0.0):.4f} below, {max(b - hi, 0.0):.4f} above"
+
+    return [
+        "ends level = all of the last 20% of the reproduction inside the successful demos' y band over their "
+        f"last 20%, [{lo:.4f}, {hi:.4f}] (width {hi - lo:.4f})",
+        "the paper's wEM weights are ambiguous ('demo n gets n**4/10, failed ones n/100'); the verdict uses the "
+        "failed demos as older demos with n**4/10, the only reading under which wEM-1 clearly leaves the band "
+        f"(outside by {out_by(WEM_1_ROW)}); wEM-1 with the failed ones at n/100 is outside by "
+        f"{out_by('wEM, 1 successful, failed at n/100')}, and given the successful demo alone by "
+        f"{out_by('wEM, 1 successful, successful only')} "
+        "(its 6-component GMR undershoots the lowest successful demo slightly): both stay level to the eye",
+        "TLFSD: start of successful_0 as the only constraint (the paper gives none); GMR-wEM: 6 components, "
+        "no constraints",
+    ]
+
+
 def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figure: bool = True) -> ExperimentResult:
     """TLFSD (3 failed + 1 successful) and wEM (1 and 3 successful, three readings) on ``pushing_2d``.
 
@@ -70,79 +153,18 @@ def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figu
     tail = slice(int(round(0.8 * T)), T)
     lo, hi = float(S[:, tail, 1].min()), float(S[:, tail, 1].max())
     cons = {0: S[0, 0]}
-    recs: dict[str, np.ndarray] = {}
-    info_rows: dict[str, str] = {}
-
-    m = TLFSD(n_points=T, resample="time").fit(successful=S[:1], failed=F)
-    X, info = m.reproduce(cons, return_info=True)
-    eta, eta_c = float(info["eta"]), float(info["eta_critical"])
-    recs["TLFSD, 3 failed + 1 successful"] = to_np(X)
-    info_rows["TLFSD, 3 failed + 1 successful"] = f"default (eta = {eta:.3g}, eta* = {eta_c:.3g})"
-    for f in TLFSD_STRENGTHS:
-        k = f"TLFSD, 3 failed + 1 successful, failure_strength {f}"
-        mf = TLFSD(n_points=T, resample="time", failure_strength=f).fit(successful=S[:1], failed=F)
-        recs[k] = to_np(mf.reproduce(cons))
-        info_rows[k] = f"eta = {f} eta*"
-    with warnings.catch_warnings():
-        # GMR-wEM takes no constraints; none are passed, but the paper's 6 components may warn on EM
-        warnings.simplefilter("ignore")
-        for ns in (1, 3):
-            for reading in WEM_READINGS:
-                w, inc = wem_weights(reading, F.shape[0], ns)
-                k = f"wEM, {ns} successful, {reading}"
-                recs[k] = to_np(GMRwEM(T, 6, weights=w, include_failed=inc).fit(S[:ns], failed=F).reproduce())
-                info_rows[k] = "weights " + ", ".join(f"{x:g}" for x in w)
+    recs, info_rows, m, eta, eta_c = _tlfsd_rows(S, F, T, cons)
+    _wem_rows(S, F, T, recs, info_rows)
 
     tails = {k: (float(X[tail, 1].min()), float(X[tail, 1].max())) for k, X in recs.items()}
     level = {k: lo <= a and b <= hi for k, (a, b) in tails.items()}
     rows = [[k, a, b, level[k], max(lo - a, 0.0, b - hi), info_rows[k]] for k, (a, b) in tails.items()]
-
-    T1 = "TLFSD, 3 failed + 1 successful"
-    W1 = "wEM, 1 successful, failed as older demos"
-    W3 = "wEM, 3 successful, failed as older demos"
-
-    def tl(k: str) -> str:
-        a, b = tails[k]
-        return f"tail y in [{a:.3f}, {b:.3f}], band [{lo:.3f}, {hi:.3f}]"
-
-    others1 = "; ".join(f"{r}: {'level' if level[f'wEM, 1 successful, {r}'] else 'not level'} "
-                        f"({tl(f'wEM, 1 successful, {r}')})" for r in WEM_READINGS[1:])
-    claims = [
-        Claim("TLFSD with 3 failed + 1 successful ends level without iteration", level[T1],
-              f"{tl(T1)}; eta = {eta:.3g} of eta* = {eta_c:.3g}: the trust region gives the failed set "
-              f"{'no' if eta == 0 else 'little'} weight here, so the reproduction follows the one successful demo; "
-              + "; ".join(f"with failure_strength {f} the tail is pushed down, away from the failed demos: "
-                          f"{'level' if level[f'{T1}, failure_strength {f}'] else 'not level'}"
-                          for f in TLFSD_STRENGTHS)),
-        Claim("wEM with 1 successful does not end level (failed demos as older demos, weights n**4/10)",
-              not level[W1], f"{tl(W1)}. Other readings of the paper's weights: {others1}"),
-        Claim("wEM with 3 successful ends level (failed demos as older demos, weights n**4/10)", level[W3],
-              f"{tl(W3)}; " + "; ".join(f"{r}: {'level' if level[f'wEM, 3 successful, {r}'] else 'not level'}"
-                                        for r in WEM_READINGS[1:])),
-    ]
-    def out_by(k: str) -> str:
-        a, b = tails[k]
-        return f"{max(lo - a, 0.0):.4f} below, {max(b - hi, 0.0):.4f} above"
-
-    notes = [
-        "ends level = all of the last 20% of the reproduction inside the successful demos' y band over their "
-        f"last 20%, [{lo:.4f}, {hi:.4f}] (width {hi - lo:.4f})",
-        "the paper's wEM weights are ambiguous ('demo n gets n**4/10, failed ones n/100'); the verdict uses the "
-        "failed demos as older demos with n**4/10, the only reading under which wEM-1 clearly leaves the band "
-        f"(outside by {out_by(W1)}); wEM-1 with the failed ones at n/100 is outside by "
-        f"{out_by('wEM, 1 successful, failed at n/100')}, and given the successful demo alone by "
-        f"{out_by('wEM, 1 successful, successful only')} "
-        "(its 6-component GMR undershoots the lowest successful demo slightly): both stay level to the eye",
-        "TLFSD: start of successful_0 as the only constraint (the paper gives none); GMR-wEM: 6 components, "
-        "no constraints",
-    ]
-    fig_path = None
-    if figure:
-        fig_path = _figure(out_dir, S, F, cons, T, recs, (lo, hi), tail, m, eta, eta_c)
+    fig_path = _figure(out_dir, S, F, cons, T, recs, (lo, hi), tail, m, eta, eta_c) if figure else None
     return ExperimentResult(
         name="pushing_2d", title="Fig. 2(b)-(c): TLFSD (3 failed + 1 successful) vs GMM/GMR-wEM (drawer pushing)",
         headers=["reproduction", "tail y min", "tail y max", "ends level", "outside by", "settings"],
-        rows=rows, claims=claims, notes=notes, figure=fig_path,
+        rows=rows, claims=_claims(tails, level, (lo, hi), eta, eta_c), notes=_notes(tails, (lo, hi)),
+        figure=fig_path,
         values={"band": (lo, hi), "tail": tails, "level": level, "X": recs, "eta": eta, "eta_critical": eta_c},
         seconds=time.perf_counter() - t0,
     )
@@ -156,8 +178,8 @@ def _figure(out_dir, S, F, cons, T, recs, band, tail, model, eta, eta_c) -> Path
     fig, axes = new_figure(3, width=5.0, height=3.6, nrows=2)
     panels = [
         ("Fig. 2(b): TLFSD, 3 failed + 1 successful", S[:1], model,
-         {f"TLFSD (eta = {eta / eta_c:.2f} eta*)": recs["TLFSD, 3 failed + 1 successful"],
-          "TLFSD, failure_strength 0.3": recs["TLFSD, 3 failed + 1 successful, failure_strength 0.3"]}),
+         {f"TLFSD (eta = {eta / eta_c:.2f} eta*)": recs[TLFSD_ROW],
+          "TLFSD, failure_strength 0.3": recs[f"{TLFSD_ROW}, failure_strength 0.3"]}),
         ("Fig. 2(c): GMR-wEM, 3 failed + 1 successful", S[:1], None,
          {f"wEM, {r}": recs[f"wEM, 1 successful, {r}"] for r in WEM_READINGS}),
         ("GMR-wEM, 3 failed + 3 successful", S, None,

@@ -1,30 +1,19 @@
-"""Trajectory distribution: sampler statistics against the analytic Gaussian, exact constraints, batching."""
+"""tlfsd_torch.tlfsd.distribution: sampler statistics against the analytic Gaussian, exact constraints, batching."""
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 import torch
+from toydata import arcs
 
 from tlfsd_torch import TLFSD, InputError
 
 
-def arcs(seed=0, M=3, N=2, T=30):
-    rng = np.random.default_rng(seed)
-    s = np.linspace(0, 1, T)
-    base = np.stack([10 * s, np.zeros_like(s)], -1)
-    bump = np.stack([np.zeros_like(s), 3 * np.sin(np.pi * s)], -1)
-    succ = [base + bump * (1 + 0.1 * rng.standard_normal()) + 0.05 * rng.standard_normal(base.shape)
-            for _ in range(M)]
-    fail = [base + 0.3 * bump * rng.uniform(0.5, 1) + 0.05 * rng.standard_normal(base.shape) for _ in range(N)]
-    return succ, fail
-
-
 @pytest.fixture(scope="module")
 def models():
-    succ, fail = arcs()
+    succ, fail = arcs(T=30)
     return {
         "both": TLFSD(n_points=30).fit(successful=succ, failed=fail),
         "failed_only": TLFSD(n_points=30).fit(failed=fail),
@@ -96,7 +85,7 @@ def test_deterministic_with_generator(models):
 
 
 def test_penalty_mode_samples_whole_trajectory():
-    succ, fail = arcs()
+    succ, fail = arcs(T=30)
     m = TLFSD(n_points=30, constraint_mode="penalty").fit(successful=succ, failed=fail)
     mean, S = m.trajectory_distribution({0: [0.0, 0.0], -1: [10.0, 0.0]})
     assert (S.diagonal() > 0).all()

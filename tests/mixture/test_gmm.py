@@ -1,4 +1,4 @@
-"""Tests of tlfsd_torch.gmm (batched EM) against scikit-learn and on robustness cases."""
+"""Tests of tlfsd_torch.mixture.gmm (batched EM) against scikit-learn and on robustness cases."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from tlfsd_torch.errors import InputError, NonFiniteInputError, TooFewPointsError
-from tlfsd_torch.gmm import GMM, GMMParams, fit_gmm, n_free_parameters, select_n_components
+from tlfsd_torch.mixture import GMM, GMMParams, fit_gmm, n_free_parameters, select_n_components
 
 sklearn_mixture = pytest.importorskip("sklearn.mixture")
 GaussianMixture = sklearn_mixture.GaussianMixture
@@ -74,7 +74,8 @@ def test_bic_matches_sklearn(X):
         np.testing.assert_allclose(p.log_likelihood.item(), gm.score(X) * len(X), rtol=1e-12)
         np.testing.assert_allclose(p.bic().item(), gm.bic(X), rtol=1e-10)
         np.testing.assert_allclose(p.aic().item(), gm.aic(X), rtol=1e-10)
-        assert p.n_parameters().item() == gm._n_parameters() == n_free_parameters(k, X.shape[1])
+        D = X.shape[1]  # (K - 1) weights, K * D mean entries, K * D (D + 1) / 2 covariance entries
+        assert p.n_parameters().item() == (k - 1) + k * D + k * D * (D + 1) // 2 == n_free_parameters(k, D)
 
 
 @pytest.mark.parametrize("k", [1, 3, 6])

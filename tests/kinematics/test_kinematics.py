@@ -311,8 +311,11 @@ def test_damped_least_squares_refinement(robot):
     noisy = (q + 1e-3 * torch.randn(10, 6, generator=torch.Generator().manual_seed(7), dtype=torch.float64)).unsqueeze(
         0
     )
-    pe, re, _ = robot._verify(noisy, poses, torch.ones(1, 10, dtype=torch.bool), 1e-12, 1e-12)
+    pe, re, _ = robot.verify_solutions(noisy, poses, torch.ones(1, 10, dtype=torch.bool), position_tol=1e-12,
+                                       orientation_tol=1e-12)
     assert float(pe.max()) < 1e-10 and float(re.max()) < 1e-10
+    pe2, re2, _ = robot.verify_solutions(noisy, poses, position_tol=1e-12, orientation_tol=1e-12)  # all reachable
+    assert torch.equal(pe, pe2) and torch.equal(re, re2)
 
 
 def test_float32_robot():

@@ -1,5 +1,8 @@
 """Gaussian mixture regression (GMR), vectorised over query points, components and batch.
 
+Shapes: ``B`` mixtures over ``D = d_in + n`` dimensions with ``K`` (padded) components, ``T`` query
+inputs; means come out in data units (B, T, n), covariances in squared data units (B, T, n, n).
+
 Conditioning a mixture over ``(t, x)`` (``t`` the first ``d_in`` coordinates) on ``t``:
 
 * ``beta_k(t) ∝ pi_k N(t; mu_t^k, S_tt^k)`` (log domain, maximum subtracted, inactive excluded),
@@ -20,12 +23,11 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from .errors import DimensionMismatchError, InputError, NonFiniteInputError
-from .gmm import GMMParams, _masked_cov, _safe_cholesky, _tri_inverse
+from ..errors import DimensionMismatchError, InputError, NonFiniteInputError
+from .linalg import LOG_2PI, masked_cov, safe_cholesky, tri_inverse
+from .params import GMMParams
 
 __all__ = ["gmr", "GMR", "GMRResult"]
-
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 @dataclass
@@ -46,6 +48,7 @@ class GMRResult:
 
 
 def _queries(params: GMMParams, t, in_dims: int) -> Tensor:
+    """Query inputs ``t`` validated and broadcast to (B, T, d_in) in the mixtures' dtype and device."""
     B = params.batch_size
     t = torch.as_tensor(t, dtype=params.means.dtype, device=params.means.device)
     if t.dim() == 0:
@@ -68,6 +71,7 @@ def _queries(params: GMMParams, t, in_dims: int) -> Tensor:
 
 
 def _gmr(params: GMMParams, t, in_dims: int, covariance: str) -> GMRResult:
+    """The GMR of :func:`gmr`, with the input responsibilities (the formulas of the module docstring)."""
     if covariance not in ("moment", "paper"):
         raise InputError(f"covariance must be 'moment' or 'paper', got {covariance!r}")
     D = params.dim
@@ -76,20 +80,20 @@ def _gmr(params: GMMParams, t, in_dims: int, covariance: str) -> GMRResult:
         raise InputError(f"in_dims must be in [1, {D - 1}] for mixtures over {D} dimensions, got {in_dims}")
     t = _queries(params, t, d)  # (B, T, d)
     active = params.active
-    cov = _masked_cov(params.covariances, active)  # inactive -> identity, safe to factorise
+    cov = masked_cov(params.covariances, active)  # inactive -> identity, safe to factorise
     mu_t, mu_x = params.means[..., :d], params.means[..., d:]  # (B, K, d), (B, K, n)
     S_tt, S_xt, S_xx = cov[..., :d, :d], cov[..., d:, :d], cov[..., d:, d:]
 
     # responsibilities of the inputs
-    L, _ = _safe_cholesky(S_tt)
-    Linv = _tri_inverse(L)  # (B, K, d, d)
+    L, _ = safe_cholesky(S_tt)
+    Linv = tri_inverse(L)  # (B, K, d, d)
     diff = t[:, :, None, :] - mu_t[:, None, :, :]  # (B, T, K, d)
     z = (Linv[:, None] @ diff[..., None]).squeeze(-1)
     # clamp: a query absurdly far away must not turn every log-density into -inf
     maha = z.square().sum(-1).clamp_max(torch.finfo(z.dtype).max / 4)
     logdet = torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)  # 1/2 log|S_tt|
     logw = torch.where(active, torch.log(params.weights.clamp_min(0)), -math.inf)
-    a = -0.5 * maha + (logw - logdet - 0.5 * d * _LOG_2PI)[:, None, :]
+    a = -0.5 * maha + (logw - logdet - 0.5 * d * LOG_2PI)[:, None, :]
     a = torch.where(active[:, None, :], a, -math.inf)  # (B, T, K)
     beta = torch.softmax(a, dim=-1)  # max subtracted inside
 

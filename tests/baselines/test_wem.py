@@ -11,8 +11,7 @@ import torch
 from tlfsd_torch.baselines.base import TrajectoryLearner
 from tlfsd_torch.baselines.gmr_wem import GMRwEM, paper_wem_weights
 from tlfsd_torch.errors import ConstraintError, InputError, NoDemonstrationsError, NotFittedError
-from tlfsd_torch.gmm import fit_gmm
-from tlfsd_torch.gmr import gmr
+from tlfsd_torch.mixture import fit_gmm, gmr
 from tlfsd_torch.paper_data import find_data_dir, load_paper_data
 
 

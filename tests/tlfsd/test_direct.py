@@ -1,11 +1,11 @@
-"""Gradients of reproductions (alpha, smoothness, failure strength, constraint values) vs central differences."""
+"""tlfsd_torch.tlfsd.direct: gradients of reproductions (alpha, smoothness, failure strength, values) vs differences."""
 
 import pytest
 import torch
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
-from tlfsd_torch.tasks import make_task
+from tlfsd_torch.testing import make_task
 
 ALL = ("cartesian", "tangent", "laplacian")
 REL = 1e-5

@@ -1,4 +1,4 @@
-"""Tests of tlfsd_torch.gmr against a direct loop implementation of the formulas."""
+"""Tests of tlfsd_torch.mixture.gmr against a direct loop implementation of the formulas."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import pytest
 import torch
 
 from tlfsd_torch.errors import InputError, NonFiniteInputError
-from tlfsd_torch.gmm import GMMParams, fit_gmm
-from tlfsd_torch.gmr import GMR, gmr
+from tlfsd_torch.mixture import GMR, GMMParams, fit_gmm, gmr
 
 
 def random_params(B=2, K=4, D=4, seed=0, pad=0):

@@ -1,0 +1,40 @@
+"""The steps of a TLFSD reproduction, with typed values between them (``TLFSD`` is their facade).
+
+Modules, in the order a fit and a reproduction run them:
+
+encoding
+    :class:`Encoding` / :class:`Encodings`: GMR of every successful mode and of the failed set in
+    every encoded coordinate (one batched EM via :mod:`tlfsd_torch.mixture`).
+modes
+    Candidate modes (dendrogram clusters), hazard points, and the choice of a mode per problem.
+state
+    :class:`FittedState`: demos, phases, encodings, hazard, tube; the flat ``{name: tensor}`` form
+    the model's buffers and ``io`` hold.
+problem
+    :class:`Problem`: a fitted state under one :class:`~tlfsd_torch.config.TLFSDConfig`.
+terms
+    :class:`Terms`: the bands ``A, a, F, f``, ``lambda`` and the failed weights ``w_t``.
+certificate
+    ``eta*`` by bisection (certified from below) and its differentiable Rayleigh-quotient twin.
+budget
+    The eta grid and the divergence budget's choice on it (trust region or tube).
+plan
+    :class:`Plan` (factors and affine basis per constraint index set) and :class:`PlanCache`.
+solve
+    :class:`Solution`: one batched reproduction, and its ``info`` dict.
+direct
+    The reproduction differentiable in ``alpha`` / ``smoothness`` / ``failure_strength``.
+distribution
+    Samples and the dense mean / covariance of the Gaussian the objective defines.
+cost
+    ``J(X)`` evaluated directly.
+"""
+
+from .encoding import Encoding, Encodings
+from .plan import Plan, PlanCache
+from .problem import Problem
+from .solve import Solution
+from .state import FittedState
+from .terms import Terms
+
+__all__ = ["Encoding", "Encodings", "FittedState", "Problem", "Terms", "Plan", "PlanCache", "Solution"]

@@ -1,0 +1,154 @@
+"""One reproduction: parse the constraints, take (or build) the plan, choose mode and weight, solve.
+
+1. the plan of the constraint indices (:mod:`~tlfsd_torch.tlfsd.plan`, cached);
+2. the mode: each candidate's success-only solution (``eta = 0``), farthest from the hazard
+   (:func:`~tlfsd_torch.tlfsd.modes.select_mode`);
+3. the failure weight within that mode: the divergence budget over the eta grid
+   (:func:`~tlfsd_torch.tlfsd.budget.budget_choice`);
+4. the solution, affine in the constraint values (a matrix product with the plan's basis).
+
+A model fitted on failed demos only has no successful mode: each problem then has its own
+reference line (the straight line between its first and last constraint), its own candidate in
+the plan and its own banded solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from ..constraints import Constraints, parse_constraints
+from ..errors import ConstraintError
+from .budget import affine, budget_choice
+from .modes import select_mode
+from .plan import Plan, build_plan, treatment_of
+from .problem import Problem
+
+__all__ = ["Solution", "reference_line", "parse", "plan_for", "solve", "reproduction_info"]
+
+
+@dataclass(frozen=True)
+class Solution:
+    """``R`` solved problems.
+
+    Attributes
+    ----------
+    cons : Constraints
+    plan : Plan
+    X : Tensor
+        ``(R, T, n)`` reproductions, data units.
+    mode : Tensor
+        ``(R,)`` long: the successful mode of every problem (0 for failed-only models).
+    grid : Tensor
+        ``(R,)`` long: the index into that mode's eta grid.
+    candidate : Tensor
+        ``(R,)`` long: the plan's candidate of every problem (its mode, or for failed-only
+        models the problem itself).
+    eta, eta_critical : Tensor
+        ``(R,)`` the failure weight used and ``eta*``.
+    """
+
+    cons: Constraints
+    plan: Plan
+    X: Tensor
+    mode: Tensor
+    grid: Tensor
+    candidate: Tensor
+    eta: Tensor
+    eta_critical: Tensor
+
+    @property
+    def flat(self) -> Tensor:
+        """``(R,)`` index of every problem's factor in the plan's flattened ``(C G)`` batch."""
+        return self.candidate * self.plan.etas.shape[1] + self.grid
+
+
+def reference_line(cons: Constraints, t: Tensor) -> Tensor:
+    """Straight line between the first and last constraint, ``(R, T, n)`` (failed-only models)."""
+    first, last = cons.value[:, 0], cons.value[:, -1]
+    s = t[None, :, None]
+    return first[:, None] * (1 - s) + last[:, None] * s
+
+
+def parse(problem: Problem, constraints: Any) -> Constraints:
+    """Validated constraints of ``problem``'s resolution, dimension, dtype and device."""
+    return parse_constraints(constraints, problem.T, problem.n, dtype=problem.dtype, device=problem.device)
+
+
+def plan_for(problem: Problem, cons: Constraints, overrides: dict | None = None) -> tuple[Plan, Tensor | None]:
+    """The plan of ``cons`` and the reference lines (failed-only models, else ``None``).
+
+    Plans under the config's own settings are cached; ``overrides`` (detached ``alpha``,
+    ``smoothness``, ``failure_strength``) and failed-only plans (which depend on the values) are not.
+    """
+    ref_line = None
+    if not problem.modes:
+        if cons.index.numel() == 0:
+            raise ConstraintError("a model fitted on failed demos only needs at least one constraint, "
+                                  "e.g. {0: start, -1: goal}")
+        ref_line = reference_line(cons, problem.state.t)
+    if ref_line is None and not overrides:
+        return problem.cache.get(problem.state, problem.config, cons.key, lambda: build_plan(problem, cons)), None
+    return build_plan(problem, cons, ref_line, **(overrides or {})), ref_line
+
+
+def solve(problem: Problem, constraints: Any, overrides: dict | None = None) -> Solution:
+    """Reproduce under ``constraints`` (module docstring): a :class:`Solution` of ``R`` problems."""
+    cons = parse(problem, constraints)
+    R = cons.value.shape[0]
+    plan, ref_line = plan_for(problem, cons, overrides)
+    ar = torch.arange(R, device=problem.device)
+    zeros = torch.zeros(R, dtype=torch.long, device=problem.device)
+    if ref_line is not None:
+        # failed-only: candidate r is the problem of constraint set r (its own reference line)
+        tm = plan.terms
+        h = tm.a[:, None] - plan.etas[..., None, None] * tm.f[:, None]  # (C, G, T, n)
+        rhs = treatment_of(problem).rhs(plan.H, h, cons)  # (C, G, T, n, R)
+        X = plan.factor.solve(rhs[ar, :, :, :, ar])[:, 0]  # (R, T, n)
+        mode, grid, cand = zeros, zeros, ar
+    else:
+        cv = cons.value.reshape(R, -1)  # (R, k n)
+        mode = select_mode(plan.basis0[:, 0], plan.basisK[:, 0], cv, problem.state.hazard,
+                           problem.state.encodings.mode_size)
+        grid = budget_choice(plan, mode, cv, problem.config, problem.state.tube2)
+        X = affine(plan.basis0, plan.basisK, mode, grid, cv)
+        cand = mode
+    return Solution(cons, plan, X, mode, grid, cand, plan.etas[cand, grid], plan.eta_critical[cand])
+
+
+def reproduction_info(problem: Problem, sol: Solution, time_s: float) -> dict[str, Any]:
+    """The ``info`` dict of ``TLFSD.reproduce(return_info=True)`` (see there for its keys)."""
+    cons, enc = sol.cons, problem.state.encodings
+    R = cons.value.shape[0]
+    Xb = sol.X
+    err = (Xb[:, cons.index] - cons.value).norm(dim=-1).amax(-1) if cons.index.numel() else Xb.new_zeros(R)
+    lams = torch.tensor(sol.plan.terms.lams, dtype=problem.dtype, device=problem.device)[sol.candidate]
+    eta, ec = sol.eta, sol.eta_critical
+    modes = sol.mode.tolist()
+
+    def out(v):
+        return v if cons.batched else v[0]
+
+    members = [enc.modes[c].members if enc.modes else () for c in modes]
+    fe = problem.failed
+    return {
+        "eta": out(eta),
+        "eta_critical": out(ec),
+        "failure_strength": out(torch.where(torch.isfinite(ec) & (ec > 0), eta / ec, torch.zeros_like(eta))),
+        "smoothness": out(lams),
+        "mode": out(sol.mode),
+        "mode_members": members if cons.batched else members[0],
+        "failed_weight": out(sol.plan.terms.w[sol.candidate]),
+        # the exact terms of the solved objective (see TLFSD.objective), for cross-checks
+        "successful_mean": out(torch.stack([enc.modes[c].mean for c in modes])) if enc.modes else None,
+        "successful_cov": out(torch.stack([enc.modes[c].cov for c in modes])) if enc.modes else None,
+        "failed_mean": fe.mean if fe is not None else None,
+        "failed_cov": fe.cov if fe is not None else None,
+        "constraint_error": out(err),
+        "positive_definite": True,
+        "constraint_mode": problem.config.constraint_mode,
+        "time_s": time_s,
+    }
