@@ -104,6 +104,31 @@ def test_cli_label_columns_and_errors(tiny, tmp_path, capsys):
         cli.main(["fit"])  # argparse: --dataset and --out are required
 
 
+def test_fit_progress_bars_on_stderr_and_off_with_no_progress(tiny, tmp_path, capsys, monkeypatch):
+    from tlfsd_torch import TLFSD
+
+    seen = []
+    real_fit = TLFSD.fit
+
+    def fit(self, successful=None, failed=None, progress=False):  # a fit that takes progress (issue 12)
+        seen.append(progress)
+        return real_fit(self, successful, failed)
+
+    monkeypatch.setattr(TLFSD, "fit", fit)
+    m = tmp_path / "m.safetensors"
+    capsys.readouterr()
+    assert cli.main(["fit", "--dataset", str(tiny), "--n-points", "30", "--out", str(m)]) == 0
+    out, err = capsys.readouterr()
+    assert seen == [True] and "load" in err and "/5 " in err and "loaded 3 successful and 2 failed" in err
+    assert "\r" not in out and "%|" not in out and "3 successful and 2 failed" in out  # bars never on stdout
+    assert cli.main(["fit", "--dataset", str(tiny), "--n-points", "30", "--out", str(m), "--no-progress"]) == 0
+    out, err = capsys.readouterr()
+    assert seen == [True, False] and "%|" not in err and "\r" not in err and "loaded" in err
+    args = cli.build_parser().parse_args(["export", "--model", "m", "--starts", "s", "--dataset-out", "o",
+                                          "--no-progress"])
+    assert args.progress is False
+
+
 def test_paper_subcommand_without_module(monkeypatch, capsys):
     import importlib
 

@@ -19,6 +19,7 @@ import pytest  # noqa: E402
 import torch  # noqa: E402
 
 from tlfsd_torch.datasets import (  # noqa: E402
+    CallableLabel,
     ColumnSelectionError,
     DatasetNotFoundError,
     DatasetWarning,
@@ -195,6 +196,63 @@ def test_nonfinite_state_raises_or_drops(tmp_path):
     assert L.successful_episodes == [0, 2] and L.skipped == [1]
 
 
+def test_bulk_read_gives_the_stored_values(manual, tmp_path):
+    root, eps, ok = manual
+    # positions and a rule's extra column are exactly what lerobot's own (torch-formatted) read gives
+    tab = open_dataset(root).hf_dataset.select_columns(["observation.state", "next.success"]).with_format("torch")[:]
+    seen = {}
+
+    def rule(r):
+        seen[r.episode_index] = r.columns["next.success"]
+        return bool(r.columns["next.success"].any())
+
+    L = load_labelled_episodes(root, label=CallableLabel(rule, columns=["next.success"]))
+    assert L.successful_episodes == [i for i, o in enumerate(ok) if o]
+    assert torch.equal(torch.cat([X for _, X, _ in L.episodes()]), tab["observation.state"].double())
+    assert torch.equal(torch.cat([seen[e] for e in range(5)]), tab["next.success"])
+    X = L.successful[0]
+    X += 1.0  # the returned tensors are writable copies, not views of arrow's read-only buffers
+    # a float64 feature comes back exactly (lerobot's torch formatter would round it to float32)
+    rng = np.random.default_rng(5)
+    Y = [rng.normal(size=(6, 2)) * (1 + 1e-9) for _ in range(2)]
+    feats = {"observation.state": {"dtype": "float64", "shape": (2,), "names": ["u", "v"]},
+             "next.success": {"dtype": "bool", "shape": (1,), "names": None}}
+    ds = _lerobot().create("test/f64", fps=10, features=feats, root=tmp_path / "f64", use_videos=False)
+    for k, Z in enumerate(Y):
+        for t in range(6):
+            ds.add_frame({"observation.state": Z[t], "next.success": np.array([k == 0 and t == 5]), "task": "t"})
+        ds.save_episode()
+    ds.finalize()
+    L64 = load_labelled_episodes(tmp_path / "f64")
+    assert torch.equal(L64.successful[0], torch.from_numpy(Y[0])) and torch.equal(L64.failed[0], torch.from_numpy(Y[1]))
+
+
+def test_loader_progress_bar_is_off_by_default_and_on_stderr(manual, capsys):
+    root, _, _ = manual
+    capsys.readouterr()
+    load_labelled_episodes(root)
+    assert capsys.readouterr() == ("", "")
+    load_labelled_episodes(root, progress=True)
+    out, err = capsys.readouterr()
+    assert out == "" and "load" in err and "open" in err and "/5 " in err
+
+
+def test_fit_from_dataset_passes_progress_to_fit(manual, monkeypatch, capsys):
+    from tlfsd_torch import TLFSD
+
+    seen, real_fit = [], TLFSD.fit
+
+    def fit(self, successful=None, failed=None, *, progress=False):
+        seen.append(progress)
+        return real_fit(self, successful, failed)
+
+    monkeypatch.setattr(TLFSD, "fit", fit)
+    root, _, _ = manual
+    fit_from_dataset(root, n_points=20)
+    fit_from_dataset(root, n_points=20, progress=True)
+    assert seen == [False, True] and capsys.readouterr().out == ""
+
+
 # ------------------------------------------------------------------------------------------- exporter
 
 
@@ -245,6 +303,21 @@ def test_export_round_trip(tmp_path):
     # every-frame success marking reads back the same under the any() rule
     root2 = export_dataset(tmp_path / "exp2", "me/e2", X, labels, fps=25, success_frames="all")
     assert load_labelled_episodes(root2).successful_episodes == [0, 2]
+
+
+def test_export_leaves_lerobot_as_it_was(tmp_path):
+    # the exporter's faster episode saves are scoped to export_dataset: lerobot's functions are restored
+    def embedders():
+        return {name: mod.embed_images for name, mod in list(sys.modules.items())
+                if name.startswith("lerobot") and callable(getattr(mod, "embed_images", None))}
+
+    open_dataset(SHIPPED / "reaching_2d_obstacle")  # lerobot's dataset modules are loaded
+    before = embedders()
+    assert before
+    X = [np.linspace(0, 1, 10)[:, None] * np.ones((1, 2)) for _ in range(3)]
+    root = export_dataset(tmp_path / "e", "me/e", X, [True, False, True])
+    assert embedders() == before
+    assert load_labelled_episodes(root).successful_episodes == [0, 2]
 
 
 def test_export_refuses_bad_input(tmp_path):

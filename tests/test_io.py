@@ -69,3 +69,33 @@ def test_errors(tmp_path, task):
         TLFSD.from_fitted_state(m.hyperparameters(), st)
     with pytest.raises(InputError, match="unknown hyperparameters"):
         TLFSD.from_fitted_state({**m.hyperparameters(), "bogus": 1}, m.fitted_state())
+
+
+def test_mode_labels_round_trip_and_files_without_them(task, tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    m = TLFSD(n_points=40).fit(task.successful, task.failed)
+    path = tmp_path / "m.safetensors"
+    save_model(m, path)
+    m2 = load_model(path)
+    assert m2.mode_labels_.dtype == torch.long and torch.equal(m2.mode_labels_, m.mode_labels_)
+    assert torch.equal(TLFSD.from_fitted_state(m.hyperparameters(), m.fitted_state()).mode_labels_, m.mode_labels_)
+    # a file written before the labels were kept (no "mode_labels") loads and reproduces the same
+    with safe_open(str(path), framework="pt") as fh:
+        meta = fh.metadata()
+    tensors = load_file(str(path))
+    del tensors["mode_labels"]
+    older = tmp_path / "older.safetensors"
+    save_file(tensors, str(older), metadata=meta)
+    m3 = load_model(older)
+    assert m3.mode_labels_ is None and "mode_labels" not in m3.fitted_state()
+    cons = {0: task.constraints[0], -1: task.constraints[max(task.constraints)]}
+    assert torch.equal(m3.reproduce(cons), m.reproduce(cons))
+    fresh = TLFSD(n_points=40)
+    fresh.load_state_dict(m3.state_dict())
+    assert fresh.mode_labels_ is None
+    # labels of the wrong shape are refused
+    bad = {**m.fitted_state(), "mode_labels": torch.zeros(len(task.successful) + 1, dtype=torch.long)}
+    with pytest.raises(InputError, match="mode_labels"):
+        TLFSD.from_fitted_state(m.hyperparameters(), bad)

@@ -180,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_settings(p)
     p.add_argument("--device", default=None, help="torch device (default cpu)")
     p.add_argument("--out", required=True, help="model file to write (.safetensors)")
+    _add_progress_arg(p)
 
     p = sub.add_parser("reproduce", help="reproduce a trajectory from a saved model")
     p.add_argument("--model", required=True, help="model file written by fit")
@@ -207,7 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="next.success of the exported episodes (default successful)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing LeRobot dataset at --dataset-out")
     p.add_argument("--device", default=None)
+    _add_progress_arg(p)
     return parser
+
+
+def _add_progress_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bars (they go to stderr; on by default)")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -216,18 +223,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fit(args: argparse.Namespace) -> int:
-    from .datasets import fit_from_dataset, parse_columns
+    import time
+
+    from .datasets import load_labelled_episodes, parse_columns
     from .io import save_model
+    from .model import TLFSD
 
     kwargs: dict[str, Any] = {name: getattr(args, name) for name in _FIT_SETTINGS}
     if args.device:
         kwargs["device"] = args.device
+    model = TLFSD(**kwargs)
     print(f"loading {args.dataset} ...", file=sys.stderr)
-    model, eps = fit_from_dataset(args.dataset, args.repo_id, feature=args.feature,
-                                  columns=parse_columns(args.columns), label=parse_label(args.label),
-                                  episodes=_parse_episodes(args.episodes), time_range=_parse_range(args.time_range),
-                                  nonfinite="drop" if args.drop_nonfinite else "raise", return_episodes=True,
-                                  **kwargs)
+    t0 = time.perf_counter()
+    eps = load_labelled_episodes(args.dataset, args.repo_id, feature=args.feature, columns=parse_columns(args.columns),
+                                 label=parse_label(args.label), episodes=_parse_episodes(args.episodes),
+                                 time_range=_parse_range(args.time_range),
+                                 nonfinite="drop" if args.drop_nonfinite else "raise", dtype=model.dtype,
+                                 device=model.device, progress=args.progress)
+    t1 = time.perf_counter()
+    print(f"loaded {len(eps.successful)} successful and {len(eps.failed)} failed episodes in {t1 - t0:.1f} s; "
+          "fitting ...", file=sys.stderr)
+    model.fit(successful=eps.successful, failed=eps.failed, progress=args.progress)
+    print(f"fitted in {time.perf_counter() - t1:.1f} s", file=sys.stderr)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"dataset": str(Path(args.dataset).resolve()), "repo_id": eps.repo_id, "feature": eps.feature,
@@ -303,7 +320,8 @@ def _export(args: argparse.Namespace) -> int:
     model = _load(args.model, args.device)
     n = int(model.n_dims_)
     if args.from_dataset:
-        eps = load_labelled_episodes(args.from_dataset, feature=args.feature, columns=parse_columns(args.columns))
+        eps = load_labelled_episodes(args.from_dataset, feature=args.feature, columns=parse_columns(args.columns),
+                                     progress=args.progress)
         items = eps.episodes()
         S = np.stack([X[0].cpu().numpy() for _, X, _ in items])
         G = np.stack([X[-1].cpu().numpy() for _, X, _ in items])
@@ -322,14 +340,14 @@ def _export(args: argparse.Namespace) -> int:
     out = []
     # one batched solve per chunk: a chunk shares the factorisation, the bar shows progress
     chunk = 256
-    for i in tqdm(range(0, S.shape[0], chunk), desc="reproduce", disable=S.shape[0] <= chunk):
+    for i in tqdm(range(0, S.shape[0], chunk), desc="reproduce", disable=not args.progress or S.shape[0] <= chunk):
         s = torch.as_tensor(S[i:i + chunk], dtype=torch.float64)
         g = torch.as_tensor(np.ascontiguousarray(G[i:i + chunk]), dtype=torch.float64)
         X = model.reproduce({0: s, -1: g})
         out.append(X.detach().cpu().numpy().reshape(s.shape[0], -1, n))
     Xs = np.concatenate(out)
     root = export_dataset(args.dataset_out, args.repo_id, list(Xs), args.label == "successful", fps=args.fps,
-                          tasks=args.task, overwrite=args.overwrite, progress=True)
+                          tasks=args.task, overwrite=args.overwrite, progress=args.progress)
     print(f"wrote {Xs.shape[0]} reproductions of {Xs.shape[1]} frames at {args.fps} fps to {root}")
     return 0
 

@@ -615,7 +615,8 @@ def load_labelled_episodes(
     dtype, device
         Of the returned tensors (float64 on CPU by default).
     progress : bool
-        Show a tqdm bar over episodes.
+        Show a tqdm bar on stderr: its note says the step (opening the dataset, which imports lerobot,
+        reading the columns), then it counts the episodes as they are labelled.
 
     Returns
     -------
@@ -627,21 +628,26 @@ def load_labelled_episodes(
     EpisodeSelectionError, NoEpisodesError, MissingLabelError, NonFiniteInputError
         All subclasses of :class:`~tlfsd_torch.errors.InputError` (``ValueError``).
     """
+    from tqdm.auto import tqdm
+
     if nonfinite not in ("raise", "drop"):
         raise InputError(f"nonfinite must be 'raise' or 'drop', got {nonfinite!r}")
-    ds = open_dataset(root, repo_id)
-    meta = ds.meta
-    features = dict(meta.features)
-    fps = float(meta.fps)
-    root = Path(root).expanduser()
-    repo_id = repo_id or f"local/{root.name}"
-    width, idx, names = _position_columns(features, feature, columns, root)
-    table = _episode_table(meta, root)
-    rule = _as_rule(label)
-    _check_rule(rule, features, table)
-    keep = _filter_episodes(episodes, table, root)
-    frames = _read_frames(ds, feature, width, idx, rule.columns, dtype, device)
-    split = _label_episodes(frames, table, keep, rule, fps, time_range, nonfinite, root, feature, progress)
+    with tqdm(desc="load", unit="episode", disable=not progress, leave=False) as bar:
+        bar.set_postfix_str("open (imports lerobot)")
+        ds = open_dataset(root, repo_id)
+        meta = ds.meta
+        features = dict(meta.features)
+        fps = float(meta.fps)
+        root = Path(root).expanduser()
+        repo_id = repo_id or f"local/{root.name}"
+        width, idx, names = _position_columns(features, feature, columns, root)
+        table = _episode_table(meta, root)
+        rule = _as_rule(label)
+        _check_rule(rule, features, table)
+        keep = _filter_episodes(episodes, table, root)
+        bar.set_postfix_str("read columns")
+        frames = _read_frames(ds, feature, width, idx, rule.columns, dtype, device)
+        split = _label_episodes(frames, table, keep, rule, fps, time_range, nonfinite, root, feature, bar)
     skipped = _check_split(split, rule, root, episodes, time_range, require_both)
     return LabelledEpisodes(split.successful, split.failed, split.successful_ids, split.failed_ids, fps, feature, idx,
                             names, split.tasks, skipped, root, repo_id)
@@ -734,7 +740,7 @@ class _Frames:
 
     data: Tensor  # (rows, n) selected position columns, in the requested dtype and device
     ts: Tensor  # (rows,) float64 timestamps
-    table: Any  # the bulk read itself (a rule's extra columns are sliced from it)
+    columns: dict[str, Any]  # the extra columns a label rule asked for, whole (sliced per episode)
     row_of: Tensor | None  # absolute frame index -> row, None when rows are in absolute-index order
 
     def row(self, i: int) -> int:
@@ -743,19 +749,60 @@ class _Frames:
 
 def _read_frames(ds: Any, feature: str, width: int, idx: list[int], extra: Sequence[str],
                  dtype: torch.dtype, device: torch.device | str | None) -> _Frames:
-    """One bulk read of ``feature``, the timestamps, the absolute index and ``extra`` columns, as torch tensors."""
+    """One bulk read of ``feature``, the timestamps, the absolute index and ``extra`` columns, as torch tensors.
+
+    The columns come out of one arrow table (``with_format("arrow")``) as whole numpy arrays
+    (:func:`_arrow_column`), in their stored dtype: 10x faster than ``with_format("torch")``, whose
+    formatter walks every row of a list column, and exact for a float64 feature (which the torch
+    formatter would round to float32). A column of another kind (strings, nulls, ragged lists) is read
+    through ``with_format("torch")`` as before.
+    """
     cols = list(dict.fromkeys([feature, "timestamp", "index", *extra]))
-    table = ds.hf_dataset.select_columns(cols).with_format("torch")[:]
-    data = table[feature].reshape(-1, width)[:, idx].to(dtype=dtype, device=device)
-    ts = table["timestamp"].reshape(-1).to(torch.float64)
-    abs_index = table["index"].reshape(-1)
+    table = ds.hf_dataset.select_columns(cols).with_format("arrow")[:]
+    got = {c: _arrow_column(table, c) for c in cols}
+    odd = [c for c, v in got.items() if v is None]
+    if odd:
+        got.update(ds.hf_dataset.select_columns(odd).with_format("torch")[:])
+    data = got[feature].reshape(-1, width)[:, idx].to(dtype=dtype, device=device)
+    ts = got["timestamp"].reshape(-1).to(torch.float64)
+    abs_index = got["index"].reshape(-1)
     # rows are in absolute-index order for a full dataset (the usual case); map through 'index' otherwise
     n_rows = abs_index.numel()
     row_of = None
     if n_rows and not torch.equal(abs_index, torch.arange(n_rows, dtype=abs_index.dtype)):
         row_of = torch.full((int(abs_index.max()) + 1,), -1, dtype=torch.int64)
         row_of[abs_index] = torch.arange(n_rows)
-    return _Frames(data, ts, table, row_of)
+    return _Frames(data, ts, {c: got[c] for c in extra}, row_of)
+
+
+def _arrow_column(table: Any, name: str) -> Tensor | None:
+    """A numeric or boolean column of a pyarrow table as one tensor ``(rows,)`` or ``(rows, width)``, or None.
+
+    Scalars and fixed-size (or equal-length) lists of numbers/booleans without nulls keep their stored
+    dtype; None for anything else (the caller reads it another way).
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    col = table.column(name).combine_chunks()
+    rows = len(col)
+    if col.null_count:
+        return None
+    is_list = pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type) or pa.types.is_large_list(col.type)
+    if is_list:
+        if not pa.types.is_fixed_size_list(col.type) and rows:
+            lengths = pc.list_value_length(col)
+            if pc.min(lengths).as_py() != pc.max(lengths).as_py():
+                return None
+        col = col.flatten()
+        if col.null_count:
+            return None
+    if not (pa.types.is_integer(col.type) or pa.types.is_floating(col.type) or pa.types.is_boolean(col.type)):
+        return None
+    if pa.types.is_unsigned_integer(col.type) and col.type.bit_width > 8:
+        return None  # torch has no uint16/32/64 tensors of every op; let the torch formatter widen them
+    arr = np.array(col.to_numpy(zero_copy_only=False))  # a writable copy (arrow's buffers are read-only)
+    return torch.from_numpy(arr.reshape(rows, -1) if is_list else arr)
 
 
 @dataclass
@@ -778,18 +825,19 @@ class _Split:
 
 def _label_episodes(frames: _Frames, table: _EpisodeTable, keep: list[int], rule: LabelRule, fps: float,
                     time_range: tuple[float | None, float | None] | None, nonfinite: str, root: Path, feature: str,
-                    progress: bool) -> _Split:
-    """Slice, label, crop and check every kept episode."""
-    from tqdm.auto import tqdm
-
+                    bar: Any) -> _Split:
+    """Slice, label, crop and check every kept episode (``bar``: the loader's tqdm, one step per episode)."""
     split = _Split()
-    for k in tqdm(keep, desc="episodes", disable=not progress, leave=False):
+    bar.reset(total=len(keep))
+    bar.set_postfix_str("label")
+    for k in keep:
+        bar.update()
         e, r0 = table.ids[k], frames.row(table.starts[k])
         r1 = r0 + (table.stops[k] - table.starts[k])
         X = frames.data[r0:r1]
         t = frames.ts[r0:r1] - frames.ts[r0]
         record = EpisodeRecord(e, r1 - r0, table.tasks[k], fps, t, X,
-                               {c: frames.table[c][r0:r1] for c in rule.columns})
+                               {c: frames.columns[c][r0:r1] for c in rule.columns})
         lab = rule(record)
         if lab is None:
             split.unlabelled.append(e)
@@ -869,6 +917,7 @@ def fit_from_dataset(
     nonfinite: str = "raise",
     require_both: bool = False,
     return_episodes: bool = False,
+    progress: bool = False,
     **tlfsd_kwargs: Any,
 ) -> Any:
     """Load labelled episodes (:func:`load_labelled_episodes`) and fit a :class:`~tlfsd_torch.TLFSD` on them.
@@ -879,6 +928,8 @@ def fit_from_dataset(
         As in :func:`load_labelled_episodes`.
     return_episodes : bool
         Also return the :class:`LabelledEpisodes`.
+    progress : bool
+        Show tqdm bars on stderr while loading and fitting (``TLFSD.fit(..., progress=True)``).
     **tlfsd_kwargs
         Passed to ``TLFSD(...)`` (``n_points``, ``smoothness``, ``dtype``, ``device``, ...).
 
@@ -892,8 +943,8 @@ def fit_from_dataset(
     model = TLFSD(**tlfsd_kwargs)
     eps = load_labelled_episodes(root, repo_id, feature=feature, columns=columns, label=label, episodes=episodes,
                                  time_range=time_range, nonfinite=nonfinite, require_both=require_both,
-                                 dtype=model.dtype, device=model.device)
-    model.fit(successful=eps.successful, failed=eps.failed)
+                                 dtype=model.dtype, device=model.device, progress=progress)
+    model.fit(successful=eps.successful, failed=eps.failed, progress=progress)
     return (model, eps) if return_episodes else model
 
 
@@ -1055,11 +1106,12 @@ def export_dataset(
     plan = _export_plan(episodes, labels, tasks, names, joints, joint_names, joints_feature, fps)
     root = _fresh_root(root, overwrite)
     cls = _lerobot_dataset_class()
-    with _quiet_datasets():
+    with _quiet_datasets(), _lean_episode_saves():
         ds = cls.create(repo_id, fps=int(fps), features=plan.features(), root=root, robot_type=robot_type,
                         use_videos=False)
         try:
-            _write_episodes(ds, plan, success_frames, progress)
+            with _cached_task_index(ds):
+                _write_episodes(ds, plan, success_frames, progress)
         finally:
             ds.finalize()
     return root
@@ -1188,3 +1240,87 @@ class _quiet_datasets:
     def __exit__(self, *exc: Any) -> None:
         if self._dlog is not None and self._was:
             self._dlog.enable_progress_bar()
+
+
+# lerobot's save_episode does two things per episode that cost ~90% of an export of a state-only dataset (0.6 s of
+# 0.65 s per 300-frame episode); while export_dataset writes, both are replaced by versions that return the same
+# values:
+# - ``embed_images(ep_dataset)``: a per-row ``datasets.map`` of ``embed_table_storage``, which returns the same rows
+#   when no feature needs storage embedding (``datasets``' ``require_storage_embed``: images, audio). The original
+#   still runs when one does, and on the first episode: the map's only other effect is a ``fingerprint`` entry in
+#   the table's schema metadata, and a parquet file keeps the schema of its first episode, so a dataset that fits
+#   in one data file (lerobot's default: up to 100 MB) is written bit for bit as plain lerobot writes it
+#   (tests/test_datasets.py regenerates the shipped datasets and compares their hashes); the data files lerobot
+#   starts after the first lack that metadata entry, their rows are the same;
+# - ``meta.get_task_index(task)``, a pandas lookup per frame: task indices never change once assigned
+#   (``save_episode_tasks`` only appends), so the indices found are cached.
+
+
+def _lean_embed(original: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """``embed_images`` that skips the per-row map after its first call when no feature needs storage embedding."""
+    from datasets.features.features import require_storage_embed
+
+    calls = [0]
+
+    def embed_images(dataset: Any) -> Any:
+        calls[0] += 1
+        if calls[0] == 1 or any(require_storage_embed(f) for f in dataset.features.values()):
+            return original(dataset)
+        return dataset
+
+    embed_images.tlfsd_lean = True
+    return embed_images
+
+
+class _lean_episode_saves:
+    """Wrap ``embed_images`` in every loaded lerobot module that holds it (0.4: lerobot_dataset, 0.7:
+    dataset_writer), with :func:`_lean_embed`; restore the originals on exit."""
+
+    def __enter__(self) -> _lean_episode_saves:
+        import sys
+
+        self._saved: list[tuple[Any, Any]] = []
+        try:
+            for name, mod in list(sys.modules.items()):
+                fn = getattr(mod, "embed_images", None) if name.startswith("lerobot") else None
+                if callable(fn) and not getattr(fn, "tlfsd_lean", False):
+                    self._saved.append((mod, fn))
+                    mod.embed_images = _lean_embed(fn)
+        except ImportError:  # a datasets without require_storage_embed: keep lerobot's own path
+            self.__exit__()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for mod, fn in reversed(self._saved):
+            mod.embed_images = fn
+        self._saved = []
+
+
+class _cached_task_index:
+    """Cache ``ds.meta.get_task_index`` (an instance attribute over the method) while episodes are written."""
+
+    def __init__(self, ds: Any):
+        self._meta = getattr(ds, "meta", None)
+
+    def __enter__(self) -> _cached_task_index:
+        original = getattr(self._meta, "get_task_index", None)
+        if original is None or "get_task_index" in vars(self._meta):
+            self._meta = None
+            return self
+        found: dict[str, int] = {}
+
+        def get_task_index(task: str) -> int | None:
+            if task not in found:
+                idx = original(task)
+                if idx is None:
+                    return None
+                found[task] = idx
+            return found[task]
+
+        self._meta.get_task_index = get_task_index
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._meta is not None:
+            del self._meta.get_task_index
+

@@ -9,8 +9,9 @@ kept below the critical value ``eta*`` (the largest weight for which the Hessian
 definite, found by bisection on batched factorisations), so every returned trajectory is the
 unique minimiser of a convex quadratic. How far below is chosen by a *divergence budget*
 (:mod:`tlfsd_torch.tlfsd.budget`). When failed demonstrations are given, the model also encodes
-candidate *modes* (clusters of successful demos), solves every candidate in one batch and keeps
-the one farthest from where the failed demos went and the successful ones did not
+a few candidate *modes* (clusters of successful demos, at most 11 whatever their number,
+:mod:`tlfsd_torch.tlfsd.discovery`), solves every candidate in one batch and keeps the one
+farthest from where the failed demos went and the successful ones did not
 (:mod:`tlfsd_torch.tlfsd.modes`).
 
 :class:`TLFSD` is a facade: the steps live in :mod:`tlfsd_torch.tlfsd`, the settings in one frozen
@@ -37,6 +38,7 @@ from .tlfsd.direct import Overrides, reproduce_direct
 from .tlfsd.distribution import sample as sample_fn
 from .tlfsd.distribution import trajectory_distribution as distribution_fn
 from .tlfsd.encoding import Encoding
+from .tlfsd.progress import FitProgress
 from .tlfsd.solve import parse, reproduction_info, solve
 from .tlfsd.state import FittedState, fit_state, prepare_demos
 
@@ -165,7 +167,7 @@ class TLFSD(FittedModule):
         return self
 
     # ------------------------------------------------------------------ fitting and state
-    def fit(self, successful: Any = None, failed: Any = None) -> TLFSD:
+    def fit(self, successful: Any = None, failed: Any = None, *, progress: bool = False) -> TLFSD:
         """Encode the demonstration sets.
 
         Parameters
@@ -173,14 +175,18 @@ class TLFSD(FittedModule):
         successful, failed : None, sequence of array-likes ``(T_i, n)`` or array-like ``(M, T, n)``
             Either may be empty, not both. Demonstrations of any length are resampled to
             ``n_points`` with the model's resampler.
+        progress : bool
+            Show a ``tqdm`` bar over the steps (resample, modes, encode, hazard).
 
         Returns
         -------
         TLFSD
             ``self``.
         """
-        S, F = prepare_demos(successful, failed, self._config, dtype=self.dtype, device=self.device)
-        self._store(fit_state(S, F, self._config).to_tensors())
+        with FitProgress(progress) as bar:
+            with bar.step("resample"):
+                S, F = prepare_demos(successful, failed, self._config, dtype=self.dtype, device=self.device)
+            self._store(fit_state(S, F, self._config, bar).to_tensors())
         return self
 
     def hyperparameters(self) -> dict:
@@ -219,6 +225,9 @@ class TLFSD(FittedModule):
     t_ = property(lambda self: self._fitted_attr("t_").t, doc="``(T,)`` phases.")
     n_dims_ = property(lambda self: int(self._fitted_attr("n_dims_").successful.shape[-1]),
                        doc="Spatial dimension ``n``.")
+    mode_labels_ = property(lambda self: self._fitted_attr("mode_labels_").mode_labels,
+                            doc="``(M,)`` long: discovered mode of every successful demo (0 the largest; all 0 "
+                                "with the modes off, ``modes='none'`` or strict; None if loaded from an older state).")
     hazard_ = property(lambda self: self._fitted_attr("hazard_").hazard, doc="``(H, n)`` hazard points, or None.")
     encodings_ = property(lambda self: list(self._fitted_attr("encodings_").encodings.modes),
                           doc="Cartesian :class:`Encoding` of every successful mode (mode 0: the whole set).")

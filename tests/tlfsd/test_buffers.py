@@ -58,6 +58,7 @@ def test_state_dict_into_a_fresh_unfitted_model(task, kw, which):
     assert not fresh.is_fitted
     fresh.load_state_dict(m.state_dict())
     assert fresh.is_fitted and fresh.modes_ == m.modes_
+    assert "mode_labels" in m.state_dict() and torch.equal(fresh.mode_labels_, m.mode_labels_)
     _same(m, fresh, cons)
     for k, v in m.fitted_state().items():
         w = fresh.fitted_state()[k]

@@ -5,8 +5,14 @@ Modules, in the order a fit and a reproduction run them:
 encoding
     :class:`Encoding` / :class:`Encodings`: GMR of every successful mode and of the failed set in
     every encoded coordinate (one batched EM via :mod:`tlfsd_torch.mixture`).
+discovery
+    Bounded mode discovery: the partition of the successful demos and at most ``2 max_modes - 1``
+    candidate modes, whatever their number.
 modes
-    Candidate modes (dendrogram clusters), hazard points, and the choice of a mode per problem.
+    The modes to encode (discovery's candidates), hazard points (bounded work), and the choice of
+    a mode per problem.
+progress
+    :class:`FitProgress`: the ``tqdm`` bar of ``fit(..., progress=True)``.
 state
     :class:`FittedState`: demos, phases, encodings, hazard, tube; the flat ``{name: tensor}`` form
     the model's buffers and ``io`` hold.

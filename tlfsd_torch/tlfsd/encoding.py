@@ -178,13 +178,16 @@ def encode_sets(sets: list[Tensor], members: list[tuple[int, ...]], t: Tensor, c
     return [Encoding(mean[i], cov[i], prec[i], members[i], int(ks[i])) for i in range(len(sets))]
 
 
-def encode_demos(S: Tensor, F: Tensor, t: Tensor, config: TLFSDConfig) -> Encodings:
+def encode_demos(S: Tensor, F: Tensor, t: Tensor, config: TLFSDConfig,
+                 groups: list[tuple[int, ...]] | None = None) -> Encodings:
     """Encode the successful modes and the failed set in every encoded coordinate (one batched EM).
 
     ``S (M, T, n)`` and ``F (N, T, n)`` resampled demos (either may be empty, not both), ``t (T,)``.
-    The modes follow :func:`~tlfsd_torch.tlfsd.modes.mode_groups` under ``config.mode_selection``.
+    ``groups``: the demos of every mode (mode 0 the whole set); by default
+    :func:`~tlfsd_torch.tlfsd.modes.mode_groups` under ``config.mode_selection``.
     """
-    groups = mode_groups(S, F, config.mode_selection)
+    if groups is None:
+        groups = mode_groups(S, F, config.mode_selection)
     sets = [S[list(g)] for g in groups] + ([F] if F.shape[0] else [])
     members = groups + ([tuple(range(F.shape[0]))] if F.shape[0] else [])
     coords = config.encoded_coordinates

@@ -1,11 +1,19 @@
-"""Modes of the successful set: candidate clusters, hazard points, and the choice among them.
+"""Modes of the successful set: candidate groups, hazard points, and the choice among them.
 
 The successful set may succeed in several ways (around an obstacle on either side); GMR
 conditioned on time averages such modes into an infeasible middle. With failed demonstrations
-and several successful ones, every node of an average-linkage dendrogram of the successful demos
-is a candidate mode (mode 0 is always the whole set). Every candidate is solved in one batch and
-:func:`select_mode` keeps, per problem, the largest one whose success-only solution keeps about
-as far from the *hazard* (the failed-demo points far from every successful demo) as the best.
+and several successful ones, the candidate modes are the groups
+:func:`~tlfsd_torch.tlfsd.discovery.discover_modes` offers: the whole set first, then the clusters
+of the top cuts of an average-linkage dendrogram (at most ``2 max_modes - 1`` candidates whatever
+the number of demos; for ``M <= max_modes`` every node of the dendrogram, as the all-nodes search
+before it). Every candidate is solved in one batch and :func:`select_mode` keeps, per problem, the
+largest one whose success-only solution keeps about as far from the *hazard* (the failed-demo
+points far from every successful demo) as the best.
+
+Cost. Discovery is one ``(M, M)`` distance matrix and a linkage; the hazard is bounded by
+:data:`HAZARD_PAIRS` point-to-point distances whatever ``M``, ``N`` and ``T`` (blocks of at most
+:data:`DISTANCE_BLOCK` entries, never the whole matrix), and holds at most :data:`HAZARD_POINTS`
+points, so a reproduction's mode choice does not depend on the number of demos.
 """
 
 from __future__ import annotations
@@ -15,49 +23,110 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["mode_candidates", "mode_groups", "hazard_points", "select_mode", "HAZARD_POINTS"]
+from .discovery import ModePartition, discover_modes
+
+__all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
+           "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK"]
 
 # a spatial subsample of the hazard is enough for the mode score
 HAZARD_POINTS = 24
+# point-to-point distances the hazard may compute (about 0.3 s on one core); below it, exact
+HAZARD_PAIRS = 1 << 25
+# entries of one block of a distance matrix (32 MiB in float64)
+DISTANCE_BLOCK = 1 << 22
 
 
-def mode_candidates(S: Tensor) -> list[tuple[int, ...]]:
-    """Clusters of successful demos ``S (M, T, n)``: every node of an average-linkage dendrogram.
-
-    Returns the member indices of every cluster, unique, in dendrogram order (leaves first).
-    """
-    from scipy.cluster.hierarchy import linkage
-
-    M = S.shape[0]
-    X = S.reshape(M, -1).cpu().numpy()
-    Z = linkage(X / math.sqrt(S.shape[1]), method="average")
-    clusters: list[tuple[int, ...]] = [(i,) for i in range(M)]
-    for a, b, _, _ in Z:
-        clusters.append(tuple(sorted(clusters[int(a)] + clusters[int(b)])))
-    return list(dict.fromkeys(clusters))
+def discover(S: Tensor, selection: str) -> ModePartition | None:
+    """The modes of the successful demos ``S (M, T, n)`` (``selection="auto"``, ``M >= 1``), else ``None``."""
+    if selection != "auto" or S.shape[0] == 0:
+        return None
+    return discover_modes(S)
 
 
-def mode_groups(S: Tensor, F: Tensor, selection: str) -> list[tuple[int, ...]]:
+def mode_groups(S: Tensor, F: Tensor, selection: str, partition: ModePartition | None = None
+                ) -> list[tuple[int, ...]]:
     """The modes to encode: the whole successful set, then (``selection="auto"``, failed demos
-    given, several successful ones) every other candidate of :func:`mode_candidates`.
+    given, several successful ones) every other candidate of the discovered partition.
 
-    ``S (M, T, n)``, ``F (N, T, n)``; returns member indices per mode (empty list when ``M = 0``).
+    ``S (M, T, n)``, ``F (N, T, n)``; ``partition``: :func:`discover`'s result for ``S`` (computed
+    here when needed and not given). Returns member indices per mode (empty list when ``M = 0``).
     """
     if S.shape[0] == 0:
         return []
-    groups = [tuple(range(S.shape[0]))]
     if selection == "auto" and F.shape[0] and S.shape[0] > 1:
-        groups += [g for g in mode_candidates(S) if g != groups[0]]
-    return groups
+        part = partition if partition is not None else discover_modes(S)
+        return list(part.candidates)
+    return [tuple(range(S.shape[0]))]
 
 
-def hazard_points(S: Tensor, F: Tensor) -> Tensor | None:
+def nearest_distances(points: Tensor, reference: Tensor, block: int = DISTANCE_BLOCK) -> Tensor:
+    """Distance of every point to its nearest reference point, in bounded memory.
+
+    ``points (P, n)``, ``reference (R, n)`` (``R >= 1``); returns ``(P,)``. The ``(P, R)`` matrix is
+    visited in blocks of at most ``block`` entries (rows of points, a running minimum over blocks
+    of reference columns); both sets are centred on the reference mean first, so that
+    ``|x|^2 + |y|^2 - 2 x.y`` cancels at the scale of the spread, not of the offset from the origin.
+    The result does not depend on ``block`` up to rounding (a GEMM of a few rows may sum in
+    another order than a large one).
+    """
+    P, R = points.shape[0], reference.shape[0]
+    centre = reference.mean(0)
+    x_all, y = points - centre, reference - centre
+    ysq = (y * y).sum(-1)
+    cols = max(1, min(R, block))
+    rows = max(1, block // cols)
+    out = points.new_empty(P)
+    for i in range(0, P, rows):
+        x = x_all[i: i + rows]
+        best = torch.full((x.shape[0],), math.inf, dtype=x.dtype, device=x.device)
+        for j in range(0, R, cols):
+            d2 = torch.addmm(ysq[None, j: j + cols], x, y[j: j + cols].T, alpha=-2.0)  # |y|^2 - 2 x.y
+            best = torch.minimum(best, d2.amin(1))
+        out[i: i + rows] = (best + (x * x).sum(-1)).clamp_min(0.0).sqrt()
+    return out
+
+
+def farthest_points(points: Tensor, k: int, first: int) -> Tensor:
+    """Indices of ``k`` of ``points (P, n)`` chosen greedily, each the farthest from those before.
+
+    Starts at index ``first``; returns ``(min(k, P),)`` long (all indices in order when
+    ``P <= k``). The greedy k-centre cover (Gonzalez 1985): every point lies within twice the best
+    possible covering radius of a chosen one, and the choice depends on the points, not on their
+    order (up to exact ties of distances).
+    """
+    P = points.shape[0]
+    if P <= k:
+        return torch.arange(P, device=points.device)
+    X = points - points[first]  # centred on the first choice: no cancellation in |x|^2 + |y|^2 - 2 x.y there
+    sq = (X * X).sum(-1)
+    idx = torch.empty(k, dtype=torch.long, device=points.device)
+    idx[0] = first
+    d2 = sq.clone()  # squared distance to the nearest choice so far
+    new = torch.empty_like(sq)
+    for i in range(1, k):
+        j = d2.argmax()
+        idx[i] = j
+        torch.addmv(sq, X, X[j], alpha=-2.0, out=new)
+        torch.minimum(d2, new.add_(sq[j]), out=d2)
+    return idx
+
+
+def hazard_points(S: Tensor, F: Tensor, max_pairs: int = HAZARD_PAIRS, block: int = DISTANCE_BLOCK) -> Tensor | None:
     """Failed-demo points far from every successful demo: where the failed ones went wrong.
 
     ``S (M, T, n)``, ``F (N, T, n)``. Returns ``(H, n)`` points (data units, ``H <=``
-    :data:`HAZARD_POINTS` after subsampling) or ``None`` without failed demos. A failed point is
-    kept when its distance to the nearest successful point exceeds half the largest such
-    distance; with no successful demos every failed point is a hazard (not subsampled).
+    :data:`HAZARD_POINTS`) or ``None`` without failed demos. A failed point is kept when its
+    distance to the nearest successful point exceeds half the largest such distance; with no
+    successful demos every failed point is a hazard (not subsampled). The kept points are
+    subsampled by :func:`farthest_points` from the one farthest from success (a cover of the
+    hazard, whatever the order of the demos).
+
+    Bounded cost: at most ``max_pairs`` distances. Beyond it the failed points are first
+    subsampled the same way (from the one farthest from their mean) to ``max_pairs // (M T)``
+    points, and where that would leave fewer than ``16 HAZARD_POINTS``, every demo's successful
+    points are also thinned to every ``s``-th phase and the last (a distance then overestimates
+    by at most the length of ``s / 2`` resampling steps). Below the bound the result is exact.
+    ``block``: of :func:`nearest_distances`.
     """
     if F.shape[0] == 0:
         return None
@@ -65,12 +134,23 @@ def hazard_points(S: Tensor, F: Tensor) -> Tensor | None:
     fp = F.reshape(-1, n)
     if S.shape[0] == 0:
         return fp
-    d = torch.cdist(fp, S.reshape(-1, n)).min(1).values
+    min_queries = 16 * HAZARD_POINTS
+    T = S.shape[1]
+    stride = max(1, math.ceil(S.shape[0] * T * min(fp.shape[0], min_queries) / max_pairs))
+    phases = torch.arange(0, T, stride, device=S.device)
+    if stride > 1 and int(phases[-1]) != T - 1:
+        phases = torch.cat([phases, phases.new_tensor([T - 1])])  # every dropped point within stride / 2 steps
+    sp = (S[:, phases] if stride > 1 else S).reshape(-1, n)
+    queries = max(1, max_pairs // sp.shape[0])
+    if fp.shape[0] > queries:
+        far = int(((fp - fp.mean(0)) ** 2).sum(-1).argmax())
+        fp = fp[farthest_points(fp, queries, far)]
+    d = nearest_distances(fp, sp, block)
     keep = d > 0.5 * d.max()
-    hz = fp[keep] if keep.any() else fp
-    if hz.shape[0] > HAZARD_POINTS:
-        hz = hz[torch.linspace(0, hz.shape[0] - 1, HAZARD_POINTS).round().long()]
-    return hz
+    if not keep.any():
+        keep = torch.ones_like(keep)
+    hz, dk = fp[keep], d[keep]
+    return hz[farthest_points(hz, HAZARD_POINTS, int(dk.argmax()))]
 
 
 def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_size: Tensor) -> Tensor:
@@ -104,11 +184,16 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     step = max(1, T // 20)  # the score needs the shape, not every point
     B0s, BKs = B0[:, ::step].reshape(C, -1, 1), BK[:, ::step].reshape(C, -1, kn)
     Ts = B0s.shape[1] // n
-    X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3).reshape(-1, n)  # (C Ts R, n)
-    d2 = torch.addmm((hazard * hazard).sum(-1)[None], X, hazard.T, alpha=-2.0)  # |h|^2 - 2 x.h
+    centre = hazard.mean(0)  # the cancellation in |x|^2 + |h|^2 - 2 x.h at the hazard's scale (float32)
+    hz = hazard - centre
+    X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3).reshape(-1, n) - centre  # (C Ts R, n)
+    d2 = torch.addmm((hz * hz).sum(-1)[None], X, hz.T, alpha=-2.0)  # |h|^2 - 2 x.h
     d = (d2.amin(-1) + (X * X).sum(-1)).clamp(min=0).sqrt().reshape(C, Ts, R)
     score = d.quantile(0.1, dim=1)  # (C, R)
     best = score.amax(0, keepdim=True)
     near = score >= 0.8 * best
-    pref = torch.where(near, mode_size[:, None] * 1e6 + score, torch.full_like(score, -math.inf))
-    return pref.argmax(0)
+    # the largest near mode, then the best score among those (compared in turn, not as size * 1e6 + score:
+    # in float32 that sum drops the score)
+    size = torch.where(near, mode_size[:, None].to(score.dtype), torch.full_like(score, -math.inf))
+    largest = near & (size == size.amax(0, keepdim=True))
+    return torch.where(largest, score, torch.full_like(score, -math.inf)).argmax(0)

@@ -5,7 +5,8 @@ the flat ``{name: tensor}`` form that ``TLFSD.fitted_state`` returns, ``io`` sav
 keeps in registered buffers (keys with dots; the buffers use ``__`` instead):
 
 ``successful (M, T, n)``, ``failed (N, T, n)``, ``t (T,)``, ``mode_members (C, M)`` (bool),
-``hazard (H, n)`` (with failed demos), ``tube2 ()``, and per encoded coordinate
+``hazard (H, n)`` (with failed demos), ``tube2 ()``, ``mode_labels (M,)`` (long; optional: states
+saved before it load without it), and per encoded coordinate
 ``{coord}.successful.{mean (C, T, n), cov (C, T, n, n), precision, n_components (C,)}`` and
 ``{coord}.failed.{mean (T, n), cov, precision, n_components ()}`` (with failed demos).
 """
@@ -24,7 +25,8 @@ from ..config import TLFSDConfig
 from ..errors import DimensionMismatchError, InputError, NoDemonstrationsError
 from ..preprocess import as_demo_set, phase
 from .encoding import Encodings, encode_demos
-from .modes import hazard_points
+from .modes import discover, hazard_points, mode_groups
+from .progress import FitProgress
 
 __all__ = ["FittedState", "prepare_demos", "fit_state", "REQUIRED_KEYS"]
 
@@ -49,6 +51,10 @@ class FittedState:
     tube2 : float
         Largest squared Mahalanobis distance of a successful demo point under mode 0's GMR
         (the demonstrated tube; NaN without successful demos).
+    mode_labels : LongTensor or None
+        ``(M,)`` discovered mode of every successful demo
+        (:func:`~tlfsd_torch.tlfsd.discovery.discover_modes`; all 0 when the modes are off);
+        ``None`` for states saved before it was kept.
     """
 
     successful: Tensor
@@ -57,6 +63,7 @@ class FittedState:
     encodings: Encodings
     hazard: Tensor | None
     tube2: float
+    mode_labels: Tensor | None = None
 
     def to_tensors(self) -> dict[str, Tensor]:
         """The flat form (module docstring), detached and contiguous."""
@@ -69,6 +76,8 @@ class FittedState:
         st["mode_members"] = mm
         if self.hazard is not None:
             st["hazard"] = self.hazard
+        if self.mode_labels is not None:
+            st["mode_labels"] = self.mode_labels
         st.update(self.encodings.to_tensors())
         return {k: v.detach().contiguous() for k, v in st.items()}
 
@@ -85,12 +94,16 @@ class FittedState:
         if S.shape[-2:] != F.shape[-2:] or S.shape[-2] != config.n_points:
             raise InputError(f"fitted state has demos of shape {tuple(S.shape)} / {tuple(F.shape)}, "
                              f"inconsistent with n_points={config.n_points}")
+        labels = tensors.get("mode_labels")
+        if labels is not None and (tuple(labels.shape) != (S.shape[0],) or labels.is_floating_point()):
+            raise InputError(f"fitted state has mode_labels of shape {tuple(labels.shape)} and dtype {labels.dtype}; "
+                             f"expected integer labels of shape ({S.shape[0]},)")
         members = [tuple(torch.nonzero(row)[:, 0].tolist()) for row in tensors["mode_members"].bool()]
         if not S.shape[0]:
             members = []
         encodings = Encodings.from_tensors(tensors.__getitem__, config.encoded_coordinates, members,
                                            int(F.shape[0]))
-        return cls(S, F, tensors["t"], encodings, tensors.get("hazard"), float(tensors["tube2"]))
+        return cls(S, F, tensors["t"], encodings, tensors.get("hazard"), float(tensors["tube2"]), labels)
 
 
 def prepare_demos(successful: Any, failed: Any, config: TLFSDConfig, *, dtype: torch.dtype,
@@ -114,15 +127,29 @@ def prepare_demos(successful: Any, failed: Any, config: TLFSDConfig, *, dtype: t
     return S, F
 
 
-def fit_state(S: Tensor, F: Tensor, config: TLFSDConfig) -> FittedState:
+def fit_state(S: Tensor, F: Tensor, config: TLFSDConfig, progress: FitProgress | None = None) -> FittedState:
     """Encode resampled demos ``S (M, T, n)``, ``F (N, T, n)`` under ``config`` (what ``fit`` does
-    after resampling; re-encoding a model with new encoding settings calls it on the stored demos)."""
+    after resampling; re-encoding a model with new encoding settings calls it on the stored demos).
+
+    Steps (named on ``progress``): discover the modes, encode every mode and the failed set (one
+    batched EM), the tube and the hazard. Every step is linear in the number of demos but the
+    mode discovery's ``(M, M)`` distances (:mod:`~tlfsd_torch.tlfsd.discovery`).
+    """
+    progress = progress if progress is not None else FitProgress(False)
     t = phase(config.n_points, dtype=S.dtype, device=S.device)
-    enc = encode_demos(S, F, t, config)
-    tube2 = math.nan
-    if enc.modes:
-        e = enc.modes[0]
-        r = S - e.mean
-        # the demonstrated tube: every successful demo lies within Mahalanobis radius kappa
-        tube2 = float(torch.einsum("mti,tij,mtj->mt", r, e.precision, r).amax())
-    return FittedState(S, F, t, enc, hazard_points(S, F), tube2)
+    with progress.step("modes", f"{S.shape[0]} demos"):
+        part = discover(S, config.mode_selection)
+        groups = mode_groups(S, F, config.mode_selection, part)
+        labels = part.labels if part is not None else torch.zeros(S.shape[0], dtype=torch.long, device=S.device)
+    n_sets = (len(groups) + bool(F.shape[0])) * len(config.encoded_coordinates)
+    with progress.step("encode", f"{n_sets} sets (EM)"):
+        enc = encode_demos(S, F, t, config, groups)
+        tube2 = math.nan
+        if enc.modes:
+            e = enc.modes[0]
+            r = S - e.mean
+            # the demonstrated tube: every successful demo lies within Mahalanobis radius kappa
+            tube2 = float(torch.einsum("mti,tij,mtj->mt", r, e.precision, r).amax())
+    with progress.step("hazard", f"{F.shape[0]} failed"):
+        hazard = hazard_points(S, F)
+    return FittedState(S, F, t, enc, hazard, tube2, labels)
