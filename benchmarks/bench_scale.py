@@ -41,11 +41,12 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _timing import timeit  # benchmarks/ is on sys.path when run as a script
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -53,16 +54,6 @@ QUICK_SIZES = [10, 30, 100]
 
 
 # ----------------------------------------------------------------------------------------------- child
-
-
-def _timed(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` in milliseconds (no warm-up: ``fn`` prepares what it needs)."""
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(ts)
 
 
 def _reproduction_times(model, task, repeats: int) -> dict:
@@ -77,13 +68,13 @@ def _reproduction_times(model, task, repeats: int) -> dict:
         model.reproduce({0: start, -1: goal})
 
     cold()  # once untimed: the process's first solve pays one-time costs (lazy imports, allocator) of any M
-    out = {"repro_cold_ms": _timed(cold, repeats)}
+    out = {"repro_cold_ms": timeit(cold, repeats, warmup=0)}
     others = torch.as_tensor(task.sample_starts(repeats, seed=7), dtype=model.dtype)
     it = iter(others)
-    out["repro_warm_ms"] = _timed(lambda: model.reproduce({0: next(it), -1: goal}), repeats)
+    out["repro_warm_ms"] = timeit(lambda: model.reproduce({0: next(it), -1: goal}), repeats, warmup=0)
     many = torch.as_tensor(task.sample_starts(1000, seed=8), dtype=model.dtype)
     model.reproduce({0: many[:2], -1: goal})  # the batched path's plan, once
-    out["starts_1000_ms"] = _timed(lambda: model.reproduce({0: many, -1: goal}), max(1, repeats))
+    out["starts_1000_ms"] = timeit(lambda: model.reproduce({0: many, -1: goal}), max(1, repeats), warmup=0)
     return out
 
 
