@@ -1,0 +1,267 @@
+"""Issue 13 baselines: rescue tasks and failed-only refinement, library defaults vs the clearance prototype.
+
+Rescue tasks (:func:`tlfsd_torch.testing.rescue.make_rescue_suite`, 2-D and 3-D alternating): every
+method fits the task's demos and reproduces under ``{0: start, -1: goal}``; the table gives the
+fraction of reproductions that are clear of the hidden box, inside ``1.3 x`` the demonstrated
+envelope (all demos and starts, :meth:`RescueTask.demo_excursion`), meet the constraints, and all
+three ("good"), with the median time per task (fit + reproduce); for the clearance methods
+also the fraction *certified* (first-order conditions to ``1e-8``, feasible, second-order
+sufficient condition; every iteration for the refinement).
+
+Methods: ``tlfsd`` (defaults), ``successful_only`` (defaults, ``failed=None``), ``strength_0.9``
+(``failure_strength=0.9``), ``smoother_successful_only`` (``failed=None``, ``smoothness=0.0005``,
+20x smaller than the default) and ``clearance`` (the prototype :mod:`tlfsd_torch.tlfsd.clearance`
+on the default-fitted model; ``--variants`` adds runs with other settings).
+
+Failed-only layouts (:func:`tlfsd_torch.testing.rescue.make_failed_only_suite`): a model fitted
+on the one failed demo; ``refine`` is ``model.refine(constraints, layout.label, max_iterations=3)``
+with defaults, ``one_shot`` the first reproduction, ``clearance_refine`` the prototype's
+refinement (the clearance floor doubles after each failed label, 3 iterations), with the fraction
+clear (the label), bounded (no point farther from the start-goal segment than half its length),
+constraints met, and the mean number of iterations. With the paper data present
+(``../shared/data``), ``iterate_from_failure_2d`` is run the same way.
+
+Results go to ``benchmarks/results/rescue.json`` (each ``--parts`` entry replaced, the others kept).
+
+Examples
+--------
+::
+
+    python benchmarks/bench_rescue.py --n 100 --parts rescue
+    python benchmarks/bench_rescue.py --n 100 --parts failed_only,paper
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.append(str(ROOT))
+
+import torch  # noqa: E402
+
+from tlfsd_torch import TLFSD  # noqa: E402
+from tlfsd_torch.geometry import Box  # noqa: E402
+from tlfsd_torch.testing.rescue import (  # noqa: E402
+    FailedOnlyLayout,
+    RescueTask,
+    make_failed_only_suite,
+    make_rescue_suite,
+)
+from tlfsd_torch.tlfsd.clearance import ClearanceConfig, clearance_refine, clearance_reproduce  # noqa: E402
+
+RescueMethod = Callable[[RescueTask], Any]
+
+
+def tlfsd_method(use_failed: bool = True, **kwargs: Any) -> RescueMethod:
+    """``TLFSD(**kwargs).fit(successful, failed or None).reproduce(constraints)`` as a method."""
+
+    def run(task: RescueTask) -> Any:
+        model = TLFSD(**kwargs).fit(task.successful, task.failed if use_failed else None)
+        return model.reproduce(task.constraints)
+
+    return run
+
+
+def clearance_method(**changes: Any) -> RescueMethod:
+    """The clearance prototype on the default-fitted model (``changes``: :class:`ClearanceConfig` fields)."""
+
+    def run(task: RescueTask) -> Any:
+        model = TLFSD().fit(task.successful, task.failed)
+        res = clearance_reproduce(model, task.constraints, ClearanceConfig(**changes))
+        return {"X": res.X, **certified(res)}
+
+    return run
+
+
+def certified(res: Any) -> dict[str, Any]:
+    """The certificate of a clearance result as JSON-able measures: ``certified`` is first order to
+    ``1e-8``, feasible to ``1e-9`` and second order; plus ``stationarity``, ``steps``."""
+    c = res.certificate
+    ok = float(c["stationarity"]) < 1e-8 and float(c["feasibility"]) > -1e-9 and bool(c["second_order"])
+    return {"certified": bool(ok), "stationarity": float(c["stationarity"]), "steps": int(res.steps)}
+
+
+def parse_variants(text: str) -> list[dict[str, float]]:
+    """``"rho=0.75;ramp=0.05,rho=0.5"`` -> ``[{"rho": 0.75}, {"ramp": 0.05, "rho": 0.5}]`` (empty: none)."""
+    out = []
+    for part in filter(None, (p.strip() for p in text.split(";"))):
+        out.append({k.strip(): float(v) for k, v in (kv.split("=") for kv in part.split(","))})
+    return out
+
+
+def rescue_methods(variants: list[dict[str, float]]) -> dict[str, RescueMethod]:
+    """The rescue methods of the module docstring, plus one clearance method per variant of its settings."""
+    methods = {
+        "tlfsd": tlfsd_method(),
+        "successful_only": tlfsd_method(use_failed=False),
+        "strength_0.9": tlfsd_method(failure_strength=0.9),
+        "smoother_successful_only": tlfsd_method(use_failed=False, smoothness=0.0005),
+        "clearance": clearance_method(),
+    }
+    for v in variants:
+        methods["clearance_" + "_".join(f"{k}{x:g}" for k, x in v.items())] = clearance_method(**v)
+    return methods
+
+
+def _numpy(X: Any) -> np.ndarray:
+    return np.asarray(X.detach().cpu().numpy() if hasattr(X, "detach") else X, dtype=np.float64)
+
+
+def run_rescue(tasks: list[RescueTask], methods: dict[str, RescueMethod]) -> dict[str, Any]:
+    """Every method on every task; per method the fractions of the module docstring and per-task records."""
+    out: dict[str, Any] = {}
+    for name, method in methods.items():
+        recs = []
+        for task in tasks:
+            t0 = time.perf_counter()
+            try:
+                got = method(task)
+                extra = {k: v for k, v in got.items() if k != "X"} if isinstance(got, dict) else {}
+                ev = {**task.evaluate(_numpy(got["X"] if isinstance(got, dict) else got)), **extra}
+            except Exception as exc:  # noqa: BLE001 - a failing task counts as a failure, the run goes on
+                ev = {"clear": False, "within": False, "constraints_met": False, "good": False,
+                      "error": f"{type(exc).__name__}: {exc}"}
+            ev.update({"seed": task.seed, "n": task.n, "time_s": time.perf_counter() - t0})
+            recs.append(ev)
+        out[name] = {"summary": _summary(recs, ("clear", "within", "constraints_met", "good")), "records": recs}
+    return out
+
+
+def _summary(recs: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, Any]:
+    s: dict[str, Any] = {"n_tasks": len(recs)}
+    for k in keys:
+        s[k] = float(np.mean([bool(r.get(k, False)) for r in recs]))
+    for dim in (2, 3):
+        sub = [r for r in recs if r.get("n") == dim]
+        if sub:
+            s[f"good_{dim}d"] = float(np.mean([bool(r.get("good", False)) for r in sub]))
+    s["errors"] = int(sum("error" in r for r in recs))
+    s["median_time_ms"] = float(np.median([r["time_s"] for r in recs]) * 1e3)
+    if any("iterations" in r for r in recs):
+        s["mean_iterations"] = float(np.mean([r.get("iterations", 0) for r in recs]))
+    if any("certified" in r for r in recs):
+        s["certified"] = float(np.mean([bool(r.get("certified", False)) for r in recs]))
+    return s
+
+
+def _failed_only_one(lay: FailedOnlyLayout, method: str) -> dict[str, Any]:
+    """One failed-only method on one layout: its last reproduction's measures and the iterations used."""
+    model = TLFSD().fit(None, lay.failed)
+    cert: dict[str, Any] = {}
+    if method == "one_shot":
+        X, its = model.reproduce(lay.constraints), 1
+    elif method == "refine":
+        hist = model.refine(lay.constraints, lay.label, max_iterations=3)
+        X = hist.solution if hist.succeeded else hist.reproductions[-1].trajectory
+        its = hist.n_iterations
+    elif method == "clearance_refine":
+        steps = clearance_refine(model, lay.constraints, lay.label, max_iterations=3)
+        X, its = steps[-1][0].X, len(steps)
+        cert = {"certified": all(certified(r)["certified"] for r, _ in steps)}
+    else:  # clearance one shot
+        res = clearance_reproduce(model, lay.constraints)
+        X, its, cert = res.X, 1, certified(res)
+    return {**lay.evaluate(_numpy(X)), "iterations": its, **(cert if method.startswith("clearance") else {})}
+
+
+FAILED_ONLY_METHODS = ("one_shot", "refine", "clearance_one_shot", "clearance_refine")
+
+
+def run_failed_only(layouts: list[FailedOnlyLayout]) -> dict[str, Any]:
+    """The failed-only methods on every layout (module docstring)."""
+    out: dict[str, Any] = {}
+    for name in FAILED_ONLY_METHODS:
+        recs = []
+        for lay in layouts:
+            t0 = time.perf_counter()
+            try:
+                ev = _failed_only_one(lay, name)
+            except Exception as exc:  # noqa: BLE001
+                ev = {"clear": False, "bounded": False, "constraints_met": False, "good": False,
+                      "error": f"{type(exc).__name__}: {exc}"}
+            ev.update({"seed": lay.seed, "n": lay.n, "time_s": time.perf_counter() - t0})
+            recs.append(ev)
+        out[name] = {"summary": _summary(recs, ("clear", "bounded", "constraints_met", "good")), "records": recs}
+    return out
+
+
+def run_paper() -> dict[str, Any] | None:
+    """``iterate_from_failure_2d`` (paper Fig. 5) as a failed-only layout, or None without the data."""
+    from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+
+    d = find_data_dir()
+    if d is None or not (d / "iterate_from_failure_2d.npz").is_file():
+        return None
+    data = load_paper_data("iterate_from_failure_2d")
+    o = data.meta["obstacle"]
+    box = Box(np.array([o["x_min"] + o["width"] / 2, o["y_min"] + o["height"] / 2]),
+              np.array([o["width"] / 2, o["height"] / 2]), np.eye(2))
+    cons = {int(k): np.asarray(v, dtype=np.float64) for k, v in data.constraints.items()}
+    fixed = {0: cons[min(cons)], -1: cons[max(cons)]}
+    lay = FailedOnlyLayout([np.asarray(f) for f in data.failed], fixed, box, float(o["success_margin"]),
+                           float(np.linalg.norm(fixed[-1] - fixed[0])))
+    return {name: _failed_only_one(lay, name) for name in FAILED_ONLY_METHODS}
+
+
+def _table(title: str, rows: dict[str, Any], keys: tuple[str, ...]) -> str:
+    head = f"{'method':<28}{'tasks':>6}" + "".join(f"{k[:8]:>9}" for k in keys) + f"{'errors':>7}{'med ms':>9}"
+    lines = [f"== {title} ==", head, "-" * len(head)]
+    for name, r in rows.items():
+        s = r["summary"]
+        cells = "".join(f"{'':>9}" if k not in s else f"{s[k]:>9.2f}" if k == "mean_iterations" else f"{s[k]:>9.1%}"
+                        for k in keys)
+        lines.append(f"{name:<28}{s['n_tasks']:>6}{cells}{s['errors']:>7}{s['median_time_ms']:>9.0f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--n", type=int, default=100, help="rescue tasks and failed-only layouts (default 100)")
+    p.add_argument("--seed", type=int, default=13, help="suite seed (default 13)")
+    p.add_argument("--parts", default="rescue,failed_only,paper", help="which parts to run (default all)")
+    p.add_argument("--variants", default="ramp=0.05;rho=0.75",
+                   help="extra clearance settings for the rescue part, ';'-separated (default 'ramp=0.05;rho=0.75')")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "rescue.json"))
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    parts = [x.strip() for x in args.parts.split(",") if x.strip()]
+    path = Path(args.out)
+    result: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    if "rescue" in parts:
+        tasks = make_rescue_suite(args.n, seed=args.seed)
+        rows = run_rescue(tasks, rescue_methods(parse_variants(args.variants)))
+        print(_table(f"rescue tasks ({args.n}, seed {args.seed})", rows,
+                     ("clear", "within", "constraints_met", "good", "good_2d", "good_3d", "certified")))
+        result["rescue"] = {"n": args.n, "seed": args.seed, "methods": rows}
+    if "failed_only" in parts:
+        rows = run_failed_only(make_failed_only_suite(args.n, seed=args.seed))
+        print(_table(f"failed-only layouts ({args.n}, seed {args.seed}, max_iterations=3)", rows,
+                     ("clear", "bounded", "constraints_met", "good", "mean_iterations", "certified")))
+        result["failed_only"] = {"n": args.n, "seed": args.seed, "methods": rows}
+    if "paper" in parts:
+        paper = run_paper()
+        if paper is not None:
+            for name, r in paper.items():
+                print(f"iterate_from_failure_2d {name:<20} clear={r['clear']} bounded={r['bounded']} "
+                      f"iterations={r['iterations']} deviation={r['deviation_ratio']:.2f} "
+                      f"certified={r.get('certified', '-')}")
+        result["paper_iterate_from_failure_2d"] = paper
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=1, default=float))
+    print(f"wrote {path}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
