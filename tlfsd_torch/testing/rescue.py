@@ -385,10 +385,14 @@ class FailedOnlyLayout:
 
     def label(self, X: Any) -> bool:
         """The labeller: True when no point of ``X`` is in :attr:`label_box` and no segment crosses it."""
+        return self._label_and_clearance(X)[0]
+
+    def _label_and_clearance(self, X: Any) -> tuple[bool, float]:
+        # the exact slab test guards grazing crossings that the clearance's grid search could miss
         P = as_points(X.detach().cpu().numpy() if hasattr(X, "detach") else X, self.n, "trajectory")
-        if np.any(self.label_box.segment_intersects(P[:-1], P[1:])):
-            return False
-        return self.clearance(P) > 0.0
+        box = self.label_box
+        clearance = box.polyline_clearance(P)
+        return bool(not np.any(box.segment_intersects(P[:-1], P[1:])) and clearance > 0.0), float(clearance)
 
     def deviation_ratio(self, X: Any) -> float:
         """Largest distance of ``X`` from the segment ``[start, goal]``, relative to its length."""
@@ -408,10 +412,10 @@ class FailedOnlyLayout:
         """``clear`` (the label), ``bounded``, ``constraints_met`` (to ``tol * scale``), ``good`` (all three),
         ``clearance`` and ``deviation_ratio`` (relative to the scale / chord), ``constraint_error`` (relative)."""
         P = as_points(X.detach().cpu().numpy() if hasattr(X, "detach") else X, self.n, "trajectory")
-        clear, dev = self.label(P), self.deviation_ratio(P)
+        (clear, clearance), dev = self._label_and_clearance(P), self.deviation_ratio(P)
         cerr = self.constraint_error(P) / self.scale
         return {"clear": bool(clear), "bounded": bool(dev <= 0.5), "constraints_met": bool(cerr <= tol),
-                "good": bool(clear and dev <= 0.5 and cerr <= tol), "clearance": self.clearance(P) / self.scale,
+                "good": bool(clear and dev <= 0.5 and cerr <= tol), "clearance": clearance / self.scale,
                 "deviation_ratio": float(dev), "constraint_error": float(cerr)}
 
     def transformed(self, scale: float, rotation: np.ndarray, translation: np.ndarray) -> FailedOnlyLayout:
