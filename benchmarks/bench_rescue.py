@@ -1,25 +1,26 @@
-"""Issue 13 baselines: rescue tasks and failed-only refinement, library defaults vs the clearance prototype.
+"""Issue 13: rescue tasks, failed-only refinement and failed-only scenes, library defaults vs the alternatives.
 
 Rescue tasks (:func:`tlfsd_torch.testing.rescue.make_rescue_suite`, 2-D and 3-D alternating): every
 method fits the task's demos and reproduces under ``{0: start, -1: goal}``; the table gives the
 fraction of reproductions that are clear of the hidden box, inside ``1.3 x`` the demonstrated
 envelope (all demos and starts, :meth:`RescueTask.demo_excursion`), meet the constraints, and all
-three ("good"), with the median time per task (fit + reproduce); for the clearance methods
-also the fraction *certified* (first-order conditions to ``1e-8``, feasible, second-order
-sufficient condition; every iteration for the refinement).
+three ("good"), with the median time per task (fit + reproduce), and for the clearance the
+fraction *certified* (``info["clearance"]["certified"]``: KKT conditions and the second-order
+sufficient condition where the clearance was solved, feasible where it was not).
 
-Methods: ``tlfsd`` (defaults), ``successful_only`` (defaults, ``failed=None``), ``strength_0.9``
-(``failure_strength=0.9``), ``smoother_successful_only`` (``failed=None``, ``smoothness=0.0005``,
-20x smaller than the default) and ``clearance`` (the prototype :mod:`tlfsd_torch.tlfsd.clearance`
-on the default-fitted model; ``--variants`` adds runs with other settings).
+Methods: ``tlfsd`` (library defaults: ``failure="clearance"``), ``successful_only`` (defaults,
+``failed=None``), ``weight`` (``failure="weight"``: the failed term's budgeted weight alone, the
+default before issue 13), ``weight_strength_0.9`` (and ``failure_strength=0.9``) and
+``smoother_successful_only`` (``failed=None``, ``smoothness=0.0005``, 20x smaller than the default).
 
 Failed-only layouts (:func:`tlfsd_torch.testing.rescue.make_failed_only_suite`): a model fitted
 on the one failed demo; ``refine`` is ``model.refine(constraints, layout.label, max_iterations=3)``
-with defaults, ``one_shot`` the first reproduction, ``clearance_refine`` the prototype's
-refinement (the clearance floor doubles after each failed label, 3 iterations), with the fraction
-clear (the label), bounded (no point farther from the start-goal segment than half its length),
-constraints met, and the mean number of iterations. With the paper data present
-(``../shared/data``), ``iterate_from_failure_2d`` is run the same way.
+with defaults, ``one_shot`` the first reproduction, ``weight_*`` the same with
+``failure="weight"``; the fraction clear (the label), bounded (no point farther from the
+start-goal segment than half its length), constraints met, and the mean number of iterations.
+With the paper data present (``../shared/data``), ``iterate_from_failure_2d`` is run the same way,
+and the ``scene`` part checks that failed-only one-shot reproductions of ``curves_2d`` and
+``iterate_from_failure_2d`` stay inside the demos' bounding box grown by 50 %.
 
 Results go to ``benchmarks/results/rescue.json`` (each ``--parts`` entry replaced, the others kept).
 
@@ -57,60 +58,40 @@ from tlfsd_torch.testing.rescue import (  # noqa: E402
     make_failed_only_suite,
     make_rescue_suite,
 )
-from tlfsd_torch.tlfsd.clearance import ClearanceConfig, clearance_refine, clearance_reproduce  # noqa: E402
 
 RescueMethod = Callable[[RescueTask], Any]
 
 
 def tlfsd_method(use_failed: bool = True, **kwargs: Any) -> RescueMethod:
-    """``TLFSD(**kwargs).fit(successful, failed or None).reproduce(constraints)`` as a method."""
+    """``TLFSD(**kwargs).fit(successful, failed or None).reproduce(constraints)`` as a method, with the
+    clearance's certificate (``failure="clearance"``) among the measures."""
 
     def run(task: RescueTask) -> Any:
         model = TLFSD(**kwargs).fit(task.successful, task.failed if use_failed else None)
-        return model.reproduce(task.constraints)
+        X, info = model.reproduce(task.constraints, return_info=True)
+        return {"X": X, **certified(info)}
 
     return run
 
 
-def clearance_method(**changes: Any) -> RescueMethod:
-    """The clearance prototype on the default-fitted model (``changes``: :class:`ClearanceConfig` fields)."""
-
-    def run(task: RescueTask) -> Any:
-        model = TLFSD().fit(task.successful, task.failed)
-        res = clearance_reproduce(model, task.constraints, ClearanceConfig(**changes))
-        return {"X": res.X, **certified(res)}
-
-    return run
+def certified(info: dict[str, Any]) -> dict[str, Any]:
+    """The clearance certificate of a reproduction as JSON-able measures (empty without a clearance):
+    ``certified`` (KKT and second order where solved, feasible where not), ``solved``, ``steps``."""
+    c = info.get("clearance")
+    if c is None:
+        return {}
+    return {"certified": bool(c["certified"]), "solved": bool(c["solved"]), "steps": int(c["steps"])}
 
 
-def certified(res: Any) -> dict[str, Any]:
-    """The certificate of a clearance result as JSON-able measures: ``certified`` is first order to
-    ``1e-8``, feasible to ``1e-9`` and second order; plus ``stationarity``, ``steps``."""
-    c = res.certificate
-    ok = float(c["stationarity"]) < 1e-8 and float(c["feasibility"]) > -1e-9 and bool(c["second_order"])
-    return {"certified": bool(ok), "stationarity": float(c["stationarity"]), "steps": int(res.steps)}
-
-
-def parse_variants(text: str) -> list[dict[str, float]]:
-    """``"rho=0.75;ramp=0.05,rho=0.5"`` -> ``[{"rho": 0.75}, {"ramp": 0.05, "rho": 0.5}]`` (empty: none)."""
-    out = []
-    for part in filter(None, (p.strip() for p in text.split(";"))):
-        out.append({k.strip(): float(v) for k, v in (kv.split("=") for kv in part.split(","))})
-    return out
-
-
-def rescue_methods(variants: list[dict[str, float]]) -> dict[str, RescueMethod]:
-    """The rescue methods of the module docstring, plus one clearance method per variant of its settings."""
-    methods = {
+def rescue_methods() -> dict[str, RescueMethod]:
+    """The rescue methods of the module docstring."""
+    return {
         "tlfsd": tlfsd_method(),
         "successful_only": tlfsd_method(use_failed=False),
-        "strength_0.9": tlfsd_method(failure_strength=0.9),
+        "weight": tlfsd_method(failure="weight"),
+        "weight_strength_0.9": tlfsd_method(failure="weight", failure_strength=0.9),
         "smoother_successful_only": tlfsd_method(use_failed=False, smoothness=0.0005),
-        "clearance": clearance_method(),
     }
-    for v in variants:
-        methods["clearance_" + "_".join(f"{k}{x:g}" for k, x in v.items())] = clearance_method(**v)
-    return methods
 
 
 def _numpy(X: Any) -> np.ndarray:
@@ -156,25 +137,20 @@ def _summary(recs: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, Any
 
 def _failed_only_one(lay: FailedOnlyLayout, method: str) -> dict[str, Any]:
     """One failed-only method on one layout: its last reproduction's measures and the iterations used."""
-    model = TLFSD().fit(None, lay.failed)
+    model = TLFSD(failure="weight" if method.startswith("weight") else "clearance").fit(None, lay.failed)
     cert: dict[str, Any] = {}
-    if method == "one_shot":
-        X, its = model.reproduce(lay.constraints), 1
-    elif method == "refine":
+    if method.endswith("one_shot"):
+        X, info = model.reproduce(lay.constraints, return_info=True)
+        its, cert = 1, certified(info)
+    else:
         hist = model.refine(lay.constraints, lay.label, max_iterations=3)
         X = hist.solution if hist.succeeded else hist.reproductions[-1].trajectory
         its = hist.n_iterations
-    elif method == "clearance_refine":
-        steps = clearance_refine(model, lay.constraints, lay.label, max_iterations=3)
-        X, its = steps[-1][0].X, len(steps)
-        cert = {"certified": all(certified(r)["certified"] for r, _ in steps)}
-    else:  # clearance one shot
-        res = clearance_reproduce(model, lay.constraints)
-        X, its, cert = res.X, 1, certified(res)
-    return {**lay.evaluate(_numpy(X)), "iterations": its, **(cert if method.startswith("clearance") else {})}
+        cert = certified(model.reproduce(lay.constraints, return_info=True)[1])
+    return {**lay.evaluate(_numpy(X)), "iterations": its, **cert}
 
 
-FAILED_ONLY_METHODS = ("one_shot", "refine", "clearance_one_shot", "clearance_refine")
+FAILED_ONLY_METHODS = ("one_shot", "refine", "weight_one_shot", "weight_refine")
 
 
 def run_failed_only(layouts: list[FailedOnlyLayout]) -> dict[str, Any]:
@@ -213,6 +189,32 @@ def run_paper() -> dict[str, Any] | None:
     return {name: _failed_only_one(lay, name) for name in FAILED_ONLY_METHODS}
 
 
+def run_scene() -> dict[str, Any] | None:
+    """Failed-only one-shot reproductions of ``curves_2d`` and ``iterate_from_failure_2d`` (defaults and
+    ``failure="weight"``): inside the bounding box of all the set's demos grown by 50 % (half-widths
+    times 1.5)? None without the data."""
+    from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+
+    if find_data_dir() is None:
+        return None
+    out: dict[str, Any] = {}
+    for name in ("curves_2d", "iterate_from_failure_2d"):
+        data = load_paper_data(name)
+        pts = np.concatenate([np.asarray(d).reshape(-1, 2) for d in list(data.successful) + list(data.failed)])
+        lo, hi = pts.min(0), pts.max(0)
+        c, h = (lo + hi) / 2, 1.5 * (hi - lo) / 2
+        cons = {int(k): np.asarray(v, dtype=np.float64) for k, v in data.constraints.items()}
+        for failure in ("clearance", "weight"):
+            model = TLFSD(failure=failure).fit(None, list(data.failed))
+            X = _numpy(model.reproduce(cons))
+            excess = float((np.abs(X - c) / h).max())
+            out[f"{name}/{failure}"] = {"inside": excess <= 1.0, "max_over_half_width": excess,
+                                        "x_range": [float(X[:, 0].min()), float(X[:, 0].max())],
+                                        "y_range": [float(X[:, 1].min()), float(X[:, 1].max())],
+                                        "box_lo": (c - h).tolist(), "box_hi": (c + h).tolist()}
+    return out
+
+
 def _table(title: str, rows: dict[str, Any], keys: tuple[str, ...]) -> str:
     head = f"{'method':<28}{'tasks':>6}" + "".join(f"{k[:8]:>9}" for k in keys) + f"{'errors':>7}{'med ms':>9}"
     lines = [f"== {title} ==", head, "-" * len(head)]
@@ -228,9 +230,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--n", type=int, default=100, help="rescue tasks and failed-only layouts (default 100)")
     p.add_argument("--seed", type=int, default=13, help="suite seed (default 13)")
-    p.add_argument("--parts", default="rescue,failed_only,paper", help="which parts to run (default all)")
-    p.add_argument("--variants", default="ramp=0.05;rho=0.75",
-                   help="extra clearance settings for the rescue part, ';'-separated (default 'ramp=0.05;rho=0.75')")
+    p.add_argument("--parts", default="rescue,failed_only,paper,scene", help="which parts to run (default all)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "rescue.json"))
     p.add_argument("--threads", type=int, default=1)
     args = p.parse_args(argv)
@@ -240,7 +240,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
     if "rescue" in parts:
         tasks = make_rescue_suite(args.n, seed=args.seed)
-        rows = run_rescue(tasks, rescue_methods(parse_variants(args.variants)))
+        rows = run_rescue(tasks, rescue_methods())
         print(_table(f"rescue tasks ({args.n}, seed {args.seed})", rows,
                      ("clear", "within", "constraints_met", "good", "good_2d", "good_3d", "certified")))
         result["rescue"] = {"n": args.n, "seed": args.seed, "methods": rows}
@@ -257,6 +257,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                       f"iterations={r['iterations']} deviation={r['deviation_ratio']:.2f} "
                       f"certified={r.get('certified', '-')}")
         result["paper_iterate_from_failure_2d"] = paper
+    if "scene" in parts:
+        scene = run_scene()
+        for name, r in (scene or {}).items():
+            print(f"failed-only one shot {name:<36} inside={r['inside']} (max |x - c| / half-width "
+                  f"{r['max_over_half_width']:.2f}), y in [{r['y_range'][0]:.1f}, {r['y_range'][1]:.1f}]")
+        result["scene"] = scene
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result, indent=1, default=float))
     print(f"wrote {path}")

@@ -3,14 +3,27 @@
 The model starts from the one failed demo (no successful ones), reproduces between its start and
 end, labels the reproduction automatically (failed when any point lies in the obstacle rectangle
 grown by its ``success_margin``; the obstacle is never shown to the model), adds it to the failed
-set, refits and repeats. Writes ``out/iterate_from_failure.png``.
+set, refits and repeats (``model.refine``). Writes ``out/iterate_from_failure.png``: the library
+defaults (left) and the paper's settings with the paper's failed term (right).
 
-Settings: the paper's for this experiment where they carry over (8 GMM components; the demo is
-already the paper's 75-point spline, so it is indexed by time, not re-sampled by arc length) and
-``failure_strength=0.8`` (``eta = 0.8 eta*``; the paper's ``eta = 1`` has no minimum here). The
-library's defaults (BIC, arc length, 0.9 eta*) are printed for comparison: they do not clear the
-obstacle within 5 iterations, because each failed reproduction lies near the straight line and
-pulls the failed mean towards it, which weakens the repulsion (see the README's status section).
+Measured (``python examples/iterate_from_failure.py``; points of the reproduction inside the grown
+rectangle per iteration):
+
+* library defaults (``failure="clearance"``: the failed-only reproduction keeps 0.1 of the chord from
+  the failed mean and from each failed demo, inside half the chord of the start-goal segment, and
+  each failure doubles that clearance): clear at iteration 3 (18, 33, 0 points inside);
+* the paper's settings where they carry over (:data:`PAPER_SETTINGS`: 8 GMM components, the demo
+  indexed by time, not re-sampled by arc length, ``failure_strength=0.8``) with the default
+  clearance: clear at iteration 3 (3, 5, 0);
+* the paper's settings with the paper's failed term alone (``failure="weight"``, the library's
+  behaviour before issue 13): clear at iteration 2 (2, 0), as the paper's 3;
+* ``failure="weight"`` with the library's other defaults (BIC, arc length, budgeted weight): not
+  clear within 5 iterations: each failed reproduction lies near the straight line and pulls the
+  failed mean towards it, which weakens the repulsion.
+
+Run time about 20 s on one CPU thread, most of it the defaults' clearance solves.
+
+    OMP_NUM_THREADS=1 .venv/bin/python examples/iterate_from_failure.py
 """
 
 from __future__ import annotations
@@ -32,7 +45,7 @@ def obstacle_box(meta: dict, grow: bool = True) -> Box:
     return Box(center=c, half_extents=[o["width"] / 2 + m, o["height"] / 2 + m], rotation=np.eye(2))
 
 
-PAPER_SETTINGS = {"n_components": 8, "resample": "time", "failure_strength": 0.8}
+PAPER_SETTINGS = {"n_components": 8, "resample": "time", "failure_strength": 0.8, "failure": "weight"}
 
 
 def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = True):
@@ -61,6 +74,14 @@ def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = T
     return hist, d, box
 
 
+RUNS = {  # printed in this order; the first and the last are drawn
+    "library defaults": {},
+    'failure="weight", other defaults': {"failure": "weight"},
+    "paper settings, default clearance": {**PAPER_SETTINGS, "failure": "auto"},
+    'paper settings, failure="weight"': {**PAPER_SETTINGS, "failure": "weight"},
+}
+
+
 def main() -> int:
     if find_data_dir() is None or not (find_data_dir() / "iterate_from_failure_2d.npz").is_file():
         print("skipped: paper data iterate_from_failure_2d not found (../shared/data or $TLFSD_DATA)")
@@ -72,18 +93,27 @@ def main() -> int:
 
     from tlfsd_torch.plotting import draw_box_2d
 
-    run(settings={})  # the library's defaults, for comparison
-    hist, d, _ = run()
+    hists = {}
+    for name, settings in RUNS.items():
+        print(f"== {name}")
+        hists[name], d, _ = run(settings=settings)
+    print("summary: " + "; ".join(
+        f"{n}: {'clear at iteration ' + str(h.n_iterations) if h.succeeded else 'not clear in ' + str(h.n_iterations)}"
+        for n, h in hists.items()))
     o = d.meta["obstacle"]
-    fig, ax = plt.subplots(figsize=(7, 5))
-    draw_box_2d(ax, (o["x_min"], o["y_min"], o["width"], o["height"]), label="obstacle (hidden)")
-    for X in d.failed:
-        ax.plot(X[:, 0], X[:, 1], color="red", lw=2.5, label="failed demo")
-    hist.plot(ax, demos=False)
-    ax.set_title(f"Iterating from failure: {'success' if hist.succeeded else 'no success'} "
-                 f"after {hist.n_iterations} iteration(s)")
+    drawn = [next(iter(RUNS)), list(RUNS)[-1]]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    for ax, name in zip(axes, drawn, strict=True):
+        hist = hists[name]
+        draw_box_2d(ax, (o["x_min"], o["y_min"], o["width"], o["height"]), label="obstacle (hidden)")
+        for X in d.failed:
+            ax.plot(X[:, 0], X[:, 1], color="red", lw=2.5, label="failed demo")
+        hist.plot(ax, demos=False)
+        ax.set_title(f"{name}: {'success' if hist.succeeded else 'no success'} "
+                     f"after {hist.n_iterations} iteration(s)", fontsize=10)
     out = Path(__file__).resolve().parents[1] / "out"
     out.mkdir(exist_ok=True)
+    fig.tight_layout()
     fig.savefig(out / "iterate_from_failure.png", dpi=150, bbox_inches="tight")
     print(f"wrote {out / 'iterate_from_failure.png'}")
     return 0

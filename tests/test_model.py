@@ -71,7 +71,8 @@ def dense_constrained_solve(Q, q, cons, T, n):
 def test_solution_equals_dense_solve(failed, strength):
     succ, fail = toy(1)
     T, n = 40, 2
-    m = TLFSD(n_points=T, failure_strength=strength).fit(succ, fail if failed else None)
+    # the quadratic TLFSD objective alone (failure="weight"; the clearance is tested in tests/tlfsd/test_hazard.py)
+    m = TLFSD(n_points=T, failure_strength=strength, failure="weight").fit(succ, fail if failed else None)
     cons = {0: np.array([0.3, -0.4]), 20: np.array([5.0, 2.0]), -1: np.array([10.0, 0.2])}
     X, info = m.reproduce(cons, return_info=True)
     Q, q = dense_objective(m, info, cons, T, n)
@@ -89,7 +90,7 @@ def test_solution_equals_dense_solve(failed, strength):
 
 def test_objective_is_differentiable_and_minimal_at_solution():
     succ, fail = toy(2)
-    m = TLFSD(n_points=40).fit(succ, fail)
+    m = TLFSD(n_points=40, failure="weight").fit(succ, fail)  # the quadratic alone: stationary at free points
     cons = {0: [0.0, 0.0], -1: [10.0, 0.0]}
     X = m.reproduce(cons).clone().requires_grad_(True)
     J = m.objective(X, cons)

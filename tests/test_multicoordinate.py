@@ -10,6 +10,8 @@ from tlfsd_torch.errors import InputError
 from tlfsd_torch.objective import stencil_apply, tangent_stencil
 from tlfsd_torch.paper_data import find_data_dir, load_paper_data
 from tlfsd_torch.testing import make_task
+from tlfsd_torch.metrics import curvature_difference
+from tlfsd_torch.tlfsd.terms import alpha_likelihood, default_alpha, ml_temperatures, weights_in_force
 from tlfsd_torch.tuning import crv_to_set, failed_distance, tune
 
 ALL = ("cartesian", "tangent", "laplacian")
@@ -156,3 +158,97 @@ def test_fig6_multicoordinate_beats_cartesian_and_tuning_beats_paper_alpha(fig6)
     assert float(it["constraint_error"]) < 1e-9
     assert res.loss <= res.initial_loss
     assert crv_t <= crv_m and tan_t <= tan_m and fd_t >= fd_c
+
+
+# --------------------------------------------------------------------------- default alpha (maximum likelihood)
+@pytest.fixture(scope="module")
+def default_model(task):
+    return TLFSD(n_points=40, coordinates=ALL).fit(task.successful, task.failed)
+
+
+def test_default_alpha_is_the_likelihood_optimum(default_model):
+    pr = default_model.problem()
+    a = ml_temperatures(pr)
+    u = a.log().clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(alpha_likelihood(pr, u.exp()), u)
+    assert float(g.abs().max()) < 1e-6  # nats per demo: the moment conditions E_alpha[r_k] = mean r_k hold
+    f0 = float(alpha_likelihood(pr, a))
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(5):
+        d = 0.3 * torch.randn(3, generator=gen, dtype=torch.float64)
+        assert float(alpha_likelihood(pr, a * d.exp())) > f0
+    w = default_alpha(pr)
+    assert abs(sum(w) - 1) < 1e-12 and all(x >= 0 for x in w)
+    assert torch.allclose(torch.tensor(w, dtype=torch.float64), a / a.sum(), rtol=0, atol=1e-15)
+
+
+def test_explicit_alpha_is_used_as_given(task, default_model):
+    m = TLFSD(n_points=40, coordinates=ALL, alpha=(1.0, 1.0, 1.0)).fit(task.successful, task.failed)
+    assert weights_in_force(m.problem()) == (1.0, 1.0, 1.0)
+    assert weights_in_force(default_model.problem(), (0.2, 0.3, 0.5)) == (0.2, 0.3, 0.5)
+    assert weights_in_force(default_model.problem()) == default_alpha(default_model.problem())
+    # the default is the data-driven weights, and an override with them is the same reproduction
+    a = torch.tensor(default_alpha(default_model.problem()), dtype=torch.float64)
+    X0 = default_model.reproduce(task.constraints)
+    X1 = default_model.reproduce(task.constraints, alpha=a)
+    assert torch.allclose(X0, X1, atol=1e-9 * float(X0.abs().max()))
+    assert not torch.allclose(X0, m.reproduce(task.constraints), atol=1e-6 * float(X0.abs().max()))
+    assert default_alpha(TLFSD(n_points=40).fit(task.successful, task.failed).problem()) == (1.0,)
+
+
+def test_default_alpha_units_rotation_translation_invariant(task, default_model):
+    # fixed K: BIC's choice of K may flip on a near-tie between frames, which is the encoding's, not the rule's
+    th = -1.1
+    R = torch.tensor([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]], dtype=torch.float64)
+    m1 = TLFSD(n_points=40, coordinates=ALL, n_components=4).fit(task.successful, task.failed)
+    X1 = m1.reproduce(task.constraints)
+    w1 = torch.tensor(default_alpha(m1.problem()))
+    for s, b in ((1e-3, torch.tensor([5.0, -3.0])), (1e3, torch.tensor([1e4, 7.0]))):
+        def tf(x, s=s, b=b):
+            return s * torch.as_tensor(x, dtype=torch.float64) @ R.T + b.to(torch.float64)
+        m2 = TLFSD(n_points=40, coordinates=ALL, n_components=4).fit([tf(d) for d in task.successful],
+                                                                      [tf(d) for d in task.failed])
+        w2 = torch.tensor(default_alpha(m2.problem()))
+        assert torch.allclose(w1, w2, rtol=1e-6, atol=1e-9)
+        X2 = m2.reproduce({k: tf(v) for k, v in task.constraints.items()})
+        assert torch.allclose(tf(X1), X2, atol=1e-5 * s * float(X1.abs().max()))
+
+
+def test_default_alpha_failed_only_and_without_cartesian(task):
+    m = TLFSD(n_points=40, coordinates=ALL).fit(None, task.failed)
+    w = default_alpha(m.problem())
+    assert len(w) == 3 and abs(sum(w) - 1) < 1e-12
+    cons = {0: task.constraints[0], -1: task.constraints[max(task.constraints)]}
+    assert torch.isfinite(m.reproduce(cons)).all()
+    m2 = TLFSD(n_points=40, coordinates=("tangent", "laplacian"), lam=10.0).fit(task.successful, task.failed)
+    assert default_alpha(m2.problem()) == (0.5, 0.5)  # no Cartesian term: the likelihood is not normalisable
+
+
+@pytest.mark.xfail(reason="known gap of the maximum-likelihood default: on demos with white point noise the "
+                          "tangent/Laplacian statistics change with T, so T=50 and T=200 differ by 2-5% of the "
+                          "length (equal weights: 0.5%)", strict=False)
+def test_default_alpha_resolution_independence():
+    from toydata import arcs
+
+    succ, fail = arcs(6, T=300)
+    cons = {0: torch.tensor([0.2, 0.1]), -1: torch.tensor([10.0, 0.0])}
+    Xa = TLFSD(n_points=50, coordinates=ALL).fit(succ, fail).reproduce(cons)
+    Xb = TLFSD(n_points=200, coordinates=ALL).fit(succ, fail).reproduce(cons)
+    idx = torch.linspace(0, 199, 50, dtype=torch.float64)
+    i0 = idx.floor().long().clamp(max=198)
+    f = (idx - i0)[:, None]
+    Xb50 = Xb[i0] * (1 - f) + Xb[i0 + 1] * f
+    length = float(torch.diff(Xa, dim=0).norm(dim=-1).sum())
+    assert float((Xa - Xb50).abs().max()) < 0.01 * length
+
+
+@pytest.mark.parametrize("resample", ["arclength", "time"])
+def test_fig6_default_multicoordinate_beats_cartesian(fig6, resample):
+    # issue 13, Must show 4: with the library's default alpha (no hand-set weights), the
+    # multi-coordinate reproduction is closer in curvature (CRV) to the nearest successful demo
+    d, S, F = fig6
+    Xc = TLFSD(resample=resample).fit(S, F).reproduce(d.constraints)
+    Xm = TLFSD(resample=resample, coordinates=ALL).fit(S, F).reproduce(d.constraints)
+    crv_c = float(curvature_difference(Xc, S).min())
+    crv_m = float(curvature_difference(Xm, S).min())
+    assert crv_m < crv_c, (resample, crv_m, crv_c)

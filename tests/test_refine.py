@@ -56,11 +56,16 @@ def test_synthetic_converges_and_history():
 
 def test_uses_model_sets_and_stops_at_max_iterations():
     fail, _, cons = synthetic()
-    model = TLFSD(n_points=T).fit(failed=[fail])
+    model = TLFSD(n_points=T, failure="weight").fit(failed=[fail])  # the paper's refinement: append, refit
     hist = model.refine(cons, lambda X: False, max_iterations=3)
     assert not hist.succeeded and hist.n_iterations == 3 and len(hist.steps) == 3
     assert hist.solution is None
     assert model.failed_.shape[0] == 1 + 2  # no refit after the last iteration
+    # with the clearance (the default) the model is not refitted: the floor grows instead
+    model = TLFSD(n_points=T).fit(failed=[fail])
+    hist = model.refine(cons, lambda X: False, max_iterations=3)
+    assert not hist.succeeded and hist.n_iterations == 3 and model.failed_.shape[0] == 1
+    assert model.clearance_floor > 0.1
 
 
 def test_candidates_labelled_together():
@@ -71,8 +76,8 @@ def test_candidates_labelled_together():
         calls.append(X)
         return False
 
-    hist = TLFSD(n_points=T).refine(cons, lab, max_iterations=2, n_candidates=4, failed=[fail],
-                                    generator=torch.Generator().manual_seed(0))
+    hist = TLFSD(n_points=T, failure="weight").refine(cons, lab, max_iterations=2, n_candidates=4, failed=[fail],
+                                                      generator=torch.Generator().manual_seed(0))
     assert len(calls) == 8 and [s.iteration for s in hist.steps] == [1] * 4 + [2] * 4
     assert len(hist.reproductions) == 2
     assert hist.model.failed_.shape[0] == 1 + 4

@@ -53,6 +53,7 @@ ModeSelection = Literal["auto", "none"]
 BudgetKind = Literal["trust", "tube"]
 ConstraintMode = Literal["exact", "penalty"]
 ResampleKind = Literal["arclength", "time"]
+FailureKind = Literal["auto", "clearance", "weight"]
 
 COORDINATE_NAMES: tuple[str, ...] = COORDINATES  # defined (with the stencils) in tlfsd_torch.coordinates
 
@@ -126,6 +127,29 @@ class TLFSDConfig:
     coordinates : tuple of {"cartesian", "tangent", "laplacian"}
     alpha : tuple of float, optional
         One weight per coordinate (``None``: equal weights); only ratios matter.
+    failure : {"auto", "clearance", "weight"}
+        How the failed set shapes a reproduction. ``"clearance"``: the model's own reproduction
+        (mode, budgeted weight) is kept wherever it stays as far from the failed mean as the
+        successful demos are; elsewhere the reproduction is the certified local minimiser of the
+        same cost under that clearance (:mod:`tlfsd_torch.tlfsd.hazard`). ``"weight"``: the failed
+        term's weight alone (the paper's term below ``eta*``; the behaviour before issue 13).
+        ``"auto"`` (default): the clearance for Cartesian-only models, the weight for models with
+        shape coordinates (tangent, Laplacian), which reproduce the demonstrated shape wherever the
+        constraints put it and which a position rule at the same phase would bend. Strict mode
+        ignores it.
+    clearance : float
+        ``rho``: the clearance from the failed mean as a fraction of the successful-failed mean
+        distance ``|m_s(t) - m_f(t)|`` (non-negative; 0 switches it off).
+    clearance_floor : float, optional
+        A least clearance as a fraction of the chord ``|c_last - c_first|`` (``None``: 0 with
+        successful demos, 0.1 without).
+    clearance_ramp : float
+        Fraction of the motion over which the clearance grows from 0 next to a constrained point
+        (a start among the failed demos can leave them).
+    bound : float, optional
+        Keep every point within ``bound`` times the chord of the chord segment (a prism inside
+        that capsule; ``None``: 0.5 for failed-only models, none with successful demos; ``inf``:
+        none).
     """
 
     n_components: int | Literal["bic"] = "bic"
@@ -146,6 +170,11 @@ class TLFSDConfig:
     reg_covar: float = 1e-4
     coordinates: tuple[Coordinate, ...] = ("cartesian",)
     alpha: tuple[float, ...] | None = None
+    failure: FailureKind = "auto"
+    clearance: float = 1.0
+    clearance_floor: float | None = None
+    clearance_ramp: float = 0.03
+    bound: float | None = None
 
     RESAMPLING_FIELDS: ClassVar[frozenset[str]] = frozenset({"n_points", "resample"})
     ENCODING_FIELDS: ClassVar[frozenset[str]] = frozenset(
@@ -171,7 +200,10 @@ class TLFSDConfig:
         for name in ("smoothness", "divergence_budget", "penalty", "reg_covar"):
             if isinstance(getattr(self, name), int | float) and not isinstance(getattr(self, name), bool):
                 self._set(name, float(getattr(self, name)))
-        for name in ("lam", "eta", "failure_strength"):
+        for name in ("clearance", "clearance_ramp"):
+            if isinstance(getattr(self, name), int) and not isinstance(getattr(self, name), bool):
+                self._set(name, float(getattr(self, name)))
+        for name in ("lam", "eta", "failure_strength", "clearance_floor", "bound"):
             v = getattr(self, name)
             if isinstance(v, int | float) and not isinstance(v, bool):
                 self._set(name, float(v))
@@ -209,6 +241,24 @@ class TLFSDConfig:
         if not isinstance(self.strict, bool):
             raise InputError(f"strict must be True or False, got {self.strict!r}")
         self._check_alpha()
+        self._check_failure()
+
+    def _check_failure(self) -> None:
+        _choice("failure", self.failure, ("auto", "clearance", "weight"))
+        _finite("clearance", self.clearance)
+        _finite("clearance_ramp", self.clearance_ramp)
+        _finite("clearance_floor", self.clearance_floor, allow_none=True)
+        if self.clearance_ramp > 0.5:
+            raise InputError(f"clearance_ramp must be at most 0.5 (a fraction of the motion), got {self.clearance_ramp}")
+        if self.bound is not None and not (isinstance(self.bound, float) and self.bound > 0):
+            raise InputError(f"bound must be a positive number (a fraction of the chord) or inf, got {self.bound!r}")
+
+    @property
+    def clearing(self) -> bool:
+        """Whether reproductions keep the clearance (``failure``, see above; never in strict mode)."""
+        if self.strict or self.failure == "weight":
+            return False
+        return self.failure == "clearance" or self.coordinates == ("cartesian",)
 
     def _check_alpha(self) -> None:
         w, c = self.weights, self.coordinates

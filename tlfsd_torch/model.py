@@ -4,15 +4,12 @@ The model encodes each demonstration set by a GMM over ``(t, x)`` and GMR at ``T
 reproduces a trajectory under point constraints by minimising the quadratic TLFSD cost (see
 :mod:`tlfsd_torch.objective`) with a batched block-banded Cholesky (:mod:`tlfsd_torch.solver`).
 
-Where the paper's objective has no minimum (the failed term is concave), the failure weight is
-kept below the critical value ``eta*`` (the largest weight for which the Hessian is positive
-definite, found by bisection on batched factorisations), so every returned trajectory is the
-unique minimiser of a convex quadratic. How far below is chosen by a *divergence budget*
-(:mod:`tlfsd_torch.tlfsd.budget`). When failed demonstrations are given, the model also encodes
-a few candidate *modes* (clusters of successful demos, at most 11 whatever their number,
-:mod:`tlfsd_torch.tlfsd.discovery`), solves every candidate in one batch and keeps the one
-farthest from where the failed demos went and the successful ones did not
-(:mod:`tlfsd_torch.tlfsd.modes`).
+The failure weight stays below ``eta*`` (the paper's objective has no minimum above it; a
+*divergence budget*, :mod:`~tlfsd_torch.tlfsd.budget`, picks how far below), candidate *modes*
+(clusters of successful demos, :mod:`~tlfsd_torch.tlfsd.modes`) are solved in one batch, and the
+failed set keeps a certified *clearance* (:mod:`~tlfsd_torch.tlfsd.hazard`): where the quadratic
+minimiser comes closer to the failed mean than the successful mean is, the reproduction is the
+certified local minimiser of the same cost under that clearance.
 
 :class:`TLFSD` is a facade: the steps live in :mod:`tlfsd_torch.tlfsd`, the settings in one frozen
 :class:`~tlfsd_torch.config.TLFSDConfig` (every field is also a property of the model; setting one
@@ -38,9 +35,11 @@ from .tlfsd.direct import Overrides, reproduce_direct
 from .tlfsd.distribution import sample as sample_fn
 from .tlfsd.distribution import trajectory_distribution as distribution_fn
 from .tlfsd.encoding import Encoding
+from .tlfsd.hazard import clear, clearance_info
 from .tlfsd.progress import FitProgress
 from .tlfsd.solve import parse, reproduction_info, solve
 from .tlfsd.state import FittedState, fit_state, prepare_demos
+from .tlfsd.terms import weights_in_force
 
 __all__ = ["TLFSD", "Encoding", "COORDINATES", "PAPER_ALPHA"]
 
@@ -51,6 +50,8 @@ _IN_FORCE = {"alpha": "weights", "eta": "eta_limit", "modes": "mode_selection"}
 
 def _setting(name: str) -> property:
     def get(self: TLFSD) -> Any:
+        if name == "alpha" and self.config.alpha is None and self.is_fitted:
+            return weights_in_force(self.problem())  # the default weights the fit implies
         return getattr(self.config, _IN_FORCE.get(name, name))
 
     def set_(self: TLFSD, value: Any) -> None:
@@ -119,6 +120,10 @@ class TLFSD(FittedModule):
         Weight of each coordinate's term, in the order of ``coordinates`` (default: equal). Only
         ratios matter. The paper's values for all three are ``PAPER_ALPHA = (0.001, 0.009, 0.99)``;
         :func:`tlfsd_torch.tuning.tune` chooses them by gradient descent.
+    failure, clearance, clearance_floor, clearance_ramp, bound
+        How the failed set shapes a reproduction (:class:`~tlfsd_torch.config.TLFSDConfig`,
+        :mod:`tlfsd_torch.tlfsd.hazard`): Cartesian-only models keep a certified clearance from the
+        failed mean by default (``failure="auto"``); ``failure="weight"``: the paper's term alone.
     dtype, device
         Of every tensor the model holds and returns (float64 by default); ``.to(...)`` moves both.
     """
@@ -129,12 +134,16 @@ class TLFSD(FittedModule):
                  failure_strength: float | None = None, divergence_budget: float = 0.5, budget: str = "trust",
                  strict: bool = False, constraint_mode: str = "exact", penalty: float = 1e6, modes: str = "auto",
                  reg_covar: float = 1e-4, coordinates: Any = ("cartesian",), alpha: Any = None,
+                 failure: str = "auto", clearance: float = 1.0, clearance_floor: float | None = None,
+                 clearance_ramp: float = 0.03, bound: float | None = None,
                  dtype: torch.dtype = torch.float64, device: torch.device | str | None = None):
         super().__init__(TLFSDConfig(
             n_components=n_components, n_points=n_points, k_range=k_range, covariance=covariance, resample=resample,
             smoothness=smoothness, lam=lam, eta=eta, failure_strength=failure_strength,
             divergence_budget=divergence_budget, budget=budget, strict=strict, constraint_mode=constraint_mode,
-            penalty=penalty, modes=modes, reg_covar=reg_covar, coordinates=coordinates, alpha=alpha), dtype, device)
+            penalty=penalty, modes=modes, reg_covar=reg_covar, coordinates=coordinates, alpha=alpha, failure=failure,
+            clearance=clearance, clearance_floor=clearance_floor, clearance_ramp=clearance_ramp, bound=bound),
+            dtype, device)
 
     @classmethod
     def from_config(cls, config: TLFSDConfig, *, dtype: torch.dtype = torch.float64,
@@ -168,7 +177,7 @@ class TLFSD(FittedModule):
 
     # ------------------------------------------------------------------ fitting and state
     def fit(self, successful: Any = None, failed: Any = None, *, progress: bool = False) -> TLFSD:
-        """Encode the demonstration sets.
+        """Encode the demonstration sets; returns ``self``.
 
         Parameters
         ----------
@@ -177,11 +186,6 @@ class TLFSD(FittedModule):
             ``n_points`` with the model's resampler.
         progress : bool
             Show a ``tqdm`` bar over the steps (resample, modes, encode, hazard).
-
-        Returns
-        -------
-        TLFSD
-            ``self``.
         """
         with FitProgress(progress) as bar:
             with bar.step("resample"):
@@ -276,7 +280,9 @@ class TLFSD(FittedModule):
             and ``mode_members`` (successful mode used, see :meth:`gmr`), ``failed_weight`` (the
             ``w_t``), ``successful_mean``/``successful_cov``/``failed_mean``/``failed_cov`` (the GMR
             terms of the solved objective), ``constraint_error`` (max distance to a constraint,
-            data units), ``positive_definite``, ``constraint_mode``, ``time_s``. Batched calls
+            data units), ``positive_definite``, ``constraint_mode``, ``time_s``, and ``clearance``
+            (``failure="clearance"``: what the clearance from the failed set did, see
+            :func:`tlfsd_torch.tlfsd.hazard.clearance_info`; ``None`` otherwise). Batched calls
             give tensors of length ``B``.
         alpha, smoothness, failure_strength : float or Tensor, optional
             Override the model's settings for this call; tensors that require grad make the
@@ -289,15 +295,17 @@ class TLFSD(FittedModule):
             ``(n_points, n)``, or ``(B, n_points, n)`` for batched constraints.
         """
         t0 = time.perf_counter()
-        problem = self._problem()
+        problem = self.problem()
         ov = Overrides.checked(problem, alpha, smoothness, failure_strength)
         sol = reproduce_direct(problem, constraints, ov) if ov.given else solve(problem, constraints)
+        sol, cleared = clear(problem, sol)  # the failed set's clearance (tlfsd/hazard.py)
         if not torch.isfinite(sol.X).all():
             raise FloatingPointError("non-finite reproduction; please report this with your data")
         X = sol.X if sol.cons.batched else sol.X[0]
         if not return_info:
             return X
-        return X, reproduction_info(problem, sol, time.perf_counter() - t0)
+        info = reproduction_info(problem, sol, time.perf_counter() - t0)
+        return X, {**info, "clearance": clearance_info(cleared, sol.X, sol.cons.batched)}
 
     def sample(self, constraints: dict | None = None, n_samples: int = 1, *,
                generator: torch.Generator | None = None, return_info: bool = False):
@@ -322,7 +330,7 @@ class TLFSD(FittedModule):
         Tensor
             ``(n_samples, T, n)``, or ``(B, n_samples, T, n)`` for batched constraints.
         """
-        X, sol = sample_fn(self._problem(), constraints, n_samples, generator)
+        X, sol = sample_fn(self.problem(), constraints, n_samples, generator)
         one = not sol.cons.batched
         if not return_info:
             return X[0] if one else X
@@ -342,7 +350,7 @@ class TLFSD(FittedModule):
             (point-major): ``Q_ff^{-1}`` on the free points, zero rows and columns at pinned points
             (``"exact"`` constraints).
         """
-        X, cov, sol = distribution_fn(self._problem(), constraints)
+        X, cov, sol = distribution_fn(self.problem(), constraints)
         return (X, cov) if sol.cons.batched else (X[0], cov[0])
 
     def refine(self, constraints: dict | None, label: Any, *, max_iterations: int = 5, n_candidates: int = 1,
@@ -368,7 +376,7 @@ class TLFSD(FittedModule):
         Tensor
             ``()`` or ``(B,)``.
         """
-        problem = self._problem()
+        problem = self.problem()
         Xt = X if isinstance(X, Tensor) else torch.as_tensor(X, dtype=self.dtype, device=self.device)
         if Xt.shape[-2:] != (problem.T, problem.n):
             raise DimensionMismatchError(f"X has shape {tuple(Xt.shape)}; expected (..., {problem.T}, {problem.n})")

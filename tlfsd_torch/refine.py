@@ -18,6 +18,7 @@ from torch import Tensor
 
 from .errors import ConstraintError, InputError
 from .preprocess import as_demo_set
+from .tlfsd.hazard import default_floor
 
 if TYPE_CHECKING:
     from .model import TLFSD
@@ -127,14 +128,26 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     Each iteration reproduces under ``constraints``; with ``n_candidates > 1`` it also draws
     ``n_candidates - 1`` samples of the trajectory distribution (:meth:`TLFSD.sample`). All
     candidates are labelled together by ``label(X) -> bool``. If any is successful the loop stops
-    (the model is not refitted). Otherwise every candidate joins the failed set (and any labelled
-    successful the successful set), the model is refitted with its hyper-parameters, and the
-    next iteration starts, up to ``max_iterations``.
+    (the model is not refitted). Otherwise every candidate joins the failed set, the model is
+    refitted with its hyper-parameters, and the next iteration starts, up to ``max_iterations``.
+
+    Where the model keeps a clearance from the failed set (``failure="clearance"``, and
+    ``"auto"`` for Cartesian-only models) a failed iteration is used for what it proves instead:
+    the deviation from the failed demos was too small. The model is not refitted (unless it has
+    no failed demos yet: then the failed candidates become its failed set); its
+    ``clearance_floor`` grows by :data:`FLOOR_GROWTH` (at least :data:`FIRST_FLOOR` of the
+    chord), so the next reproduction keeps that clearance from the failed mean and from every
+    failed demo (:mod:`tlfsd_torch.tlfsd.hazard`); where it does not fit inside the bound it is
+    bisected towards the last one (and the last one kept if none fits). The final model keeps the
+    floor it used last, so it reproduces the last candidate. (Appending a failed reproduction to
+    the failed set would move the failed mean, and a clearance at the same phase from a
+    reproduction next to the new one bends it into loops; measured 20x slower.)
 
     Parameters
     ----------
     model : TLFSD
-        Refitted in place (its hyper-parameters are kept).
+        Refitted in place (its hyper-parameters are kept); with the clearance, not refitted but its
+        ``clearance_floor`` grown.
     constraints : dict
         Single (unbatched) constraints, as for :meth:`TLFSD.reproduce`.
     label : callable
@@ -151,12 +164,7 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     -------
     RefinementHistory
     """
-    if not isinstance(max_iterations, int) or max_iterations < 1:
-        raise InputError(f"max_iterations must be a positive int, got {max_iterations!r}")
-    if not isinstance(n_candidates, int) or n_candidates < 1:
-        raise InputError(f"n_candidates must be a positive int, got {n_candidates!r}")
-    if not callable(label):
-        raise InputError("label must be a callable trajectory -> bool (e.g. an environment's success test)")
+    _check_arguments(max_iterations, n_candidates, label)
     if successful is None and failed is None:
         model.check_fitted()
         S, F = model.successful_, model.failed_
@@ -169,8 +177,9 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     cons = dict(constraints or {})
     hist = RefinementHistory(model=model, constraints=cons)
     hist.initial_demos = [(x.detach().cpu().numpy(), True) for x in S] + [(x.detach().cpu().numpy(), False) for x in F]
+    floor: tuple[float, float] | None = None  # (the floor used, the next one to try)
     for it in range(1, max_iterations + 1):
-        X = model.reproduce(cons)
+        X = _reproduce(model, cons, floor)
         if X.ndim != 2:
             raise ConstraintError("refine() takes single (unbatched) constraint values")
         cands = [X]
@@ -183,14 +192,47 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
             break
         if it == max_iterations:
             break
-        good = [c for c, lab in zip(cands, labels, strict=True) if lab]
+        if model.config.clearing and F.shape[0]:  # every candidate failed: the deviation was too small, grow it
+            used = default_floor(model.config, S.shape[0] > 0)
+            floor = (used, max(FLOOR_GROWTH * used, FIRST_FLOOR))
+            continue
         bad = [c for c, lab in zip(cands, labels, strict=True) if not lab]
-        if good:
-            S = torch.cat([S, torch.stack(good)])
-        if bad:
-            F = torch.cat([F, torch.stack(bad)])
+        F = torch.cat([F, torch.stack(bad)])
         model.fit(successful=S if S.shape[0] else None, failed=F if F.shape[0] else None)
     return hist
+
+
+def _check_arguments(max_iterations: Any, n_candidates: Any, label: Any) -> None:
+    if not isinstance(max_iterations, int) or max_iterations < 1:
+        raise InputError(f"max_iterations must be a positive int, got {max_iterations!r}")
+    if not isinstance(n_candidates, int) or n_candidates < 1:
+        raise InputError(f"n_candidates must be a positive int, got {n_candidates!r}")
+    if not callable(label):
+        raise InputError("label must be a callable trajectory -> bool (e.g. an environment's success test)")
+
+
+FLOOR_GROWTH = 2.0  # the clearance floor's growth per failed iteration
+FIRST_FLOOR = 0.1  # the least floor refinement tries after a failure (a fraction of the chord)
+
+
+def _reproduce(model: TLFSD, cons: dict, floor: tuple[float, float] | None) -> Tensor:
+    """The reproduction under the clearance floor ``floor = (previous, next)`` (fractions of the chord).
+
+    ``next`` becomes the model's ``clearance_floor``; where it does not fit (the clearance
+    solution is not certified, e.g. the floor does not fit inside the bound) it is bisected
+    towards ``previous``, three times at most. ``None``: the model as it is.
+    """
+    if floor is None:
+        return model.reproduce(cons)
+    lo, hi = floor
+    for _ in range(4):
+        model.configure(clearance_floor=hi)
+        X, info = model.reproduce(cons, return_info=True)
+        if X.ndim != 2 or info["clearance"] is None or bool(info["clearance"]["certified"]):
+            return X
+        hi = 0.5 * (lo + hi)
+    model.configure(clearance_floor=lo)  # none fits: the last floor, which did
+    return model.reproduce(cons)
 
 
 def console_labeller(show: bool = True, *, prompt: str = "Was this reproduction successful? [y/n] ",

@@ -143,7 +143,7 @@ def _initial_alpha(model: TLFSD, params: Sequence[str], init_alpha: Sequence[flo
                          "'laplacian'))")
     if not isinstance(steps, int) or steps < 0:
         raise InputError(f"steps must be a non-negative int, got {steps!r}")
-    start = init_alpha if init_alpha is not None else model.config.weights
+    start = init_alpha if init_alpha is not None else model.alpha
     a0 = torch.tensor(list(start), dtype=model.dtype, device=model.device)
     if a0.shape != (len(model.coordinates),) or bool((a0 <= 0).any()):
         raise InputError(f"init_alpha must give {len(model.coordinates)} positive weights, got {a0.tolist()}")
@@ -207,7 +207,7 @@ def _record(model: TLFSD, vals: dict[str, Tensor], loss: Tensor, feasible: bool)
     if "alpha" in vals:
         alpha = vals["alpha"].detach()
     else:
-        w = model.config.weights
+        w = model.alpha
         alpha = torch.tensor(w) / sum(w)
     return {"loss": float(loss.detach()), "alpha": tuple(float(v) for v in alpha),
             "smoothness": float(vals["smoothness"].detach()) if "smoothness" in vals else model.smoothness,

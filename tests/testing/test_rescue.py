@@ -265,7 +265,7 @@ def test_clearance_rescues(rescue_tasks):
     """Where the default reproduction clips the box, the clearance reproduction clears it (most tasks)."""
     base, ours = [], []
     for t in rescue_tasks:
-        model = TLFSD().fit(t.successful, t.failed)
+        model = TLFSD(failure="weight").fit(t.successful, t.failed)  # the quadratic alone
         base.append(t.evaluate(model.reproduce(t.constraints).numpy())["good"])
         ours.append(t.evaluate(clearance_reproduce(model, t.constraints).X.numpy())["good"])
     assert np.mean(ours) >= 0.8 and np.mean(ours) > np.mean(base)

@@ -89,7 +89,7 @@ def test_constraint_value_gradients_match_central_differences(task):
 
 
 def test_failed_only_gradients(task):
-    m = TLFSD(n_points=30).fit(None, task.failed)
+    m = TLFSD(n_points=30, failure="weight").fit(None, task.failed)  # the quadratic alone
     cons = {0: task.constraints[0], -1: task.constraints[max(task.constraints)]}
     r = torch.randn(30, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     s0 = torch.tensor(0.05, dtype=torch.float64)

@@ -14,9 +14,10 @@ from tlfsd_torch import TLFSD, InputError
 @pytest.fixture(scope="module")
 def models():
     succ, fail = arcs(T=30)
+    # the distribution is the quadratic TLFSD objective's: its mean is the reproduction of failure="weight"
     return {
-        "both": TLFSD(n_points=30).fit(successful=succ, failed=fail),
-        "failed_only": TLFSD(n_points=30).fit(failed=fail),
+        "both": TLFSD(n_points=30, failure="weight").fit(successful=succ, failed=fail),
+        "failed_only": TLFSD(n_points=30, failure="weight").fit(failed=fail),
         "successful_only": TLFSD(n_points=30).fit(successful=succ),
     }
 

@@ -34,6 +34,11 @@ CASES = [
     ("coordinates", {}, {"coordinates": ("cartesian", "tangent")}),
     ("coordinates+alpha", {"coordinates": ALL, "alpha": (0.2, 0.3, 0.5)},
      {"coordinates": ("tangent", "cartesian"), "alpha": (0.5, 0.5)}),
+    ("failure", {"clearance_floor": 0.3}, {"failure": "weight"}),
+    ("clearance", {}, {"clearance": 3.0}),
+    ("clearance_floor", {}, {"clearance_floor": 0.3}),
+    ("clearance_ramp", {"clearance_floor": 0.3}, {"clearance_ramp": 0.3}),
+    ("bound", {"clearance_floor": 0.3}, {"bound": 0.3}),
 ]
 
 

@@ -46,13 +46,15 @@ def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figu
     S, F, T = d.successful, d.failed, d.n_points
     cons = {(-1 if i == T - 1 else i): v for i, v in d.constraints.items()}
     sets = {"successful only": (S, None), "failed only": (None, F), "both": (S, F)}
-    recs, models, err, eta, mode = {}, {}, {}, {}, {}
+    recs, models, err, eta, mode, cleared = {}, {}, {}, {}, {}, {}
     for name, (s, f) in sets.items():
         m = TLFSD(n_points=T).fit(successful=s, failed=f)
         X, info = m.reproduce(cons, return_info=True)
         recs[name], models[name] = to_np(X), m
         err[name] = float(info["constraint_error"])
         eta[name] = (float(info["eta"]), float(info["eta_critical"]))
+        c = info.get("clearance")  # None without a failed set or with failure="weight"
+        cleared[name] = c is not None and bool(c["solved"])
         # which successful demos the reproduction's mode holds (the model may split them, see model docs)
         mode[name] = ",".join(str(j) for j in info["mode_members"]) if s is not None else "-"
     # the reference curves come from the both-sets model: the same GMR as each single-set model
@@ -63,6 +65,13 @@ def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figu
     to_s = {n: float(np.linalg.norm(X - m_s, axis=-1).mean()) for n, X in recs.items()}
     rows = [[n, err[n], near[n], to_s[n], eta[n][0], eta[n][1], mode[n]] for n in recs]
     worst = max(err.values())
+    # the scene: the demos' bounding box grown by 50 % of its size on every side (issue 13)
+    pts = np.concatenate([*S, *F])
+    lo, hi = pts.min(0), pts.max(0)
+    grow = 0.5 * (hi - lo)
+    fo = recs["failed only"]
+    fo_inside = bool(((fo >= lo - grow) & (fo <= hi + grow)).all())
+    fo_out = float(np.max(np.maximum(lo - fo, fo - hi) / (hi - lo)))  # largest excursion beyond the box / its size
     claims = [
         Claim("All three reproductions meet the three constraints (start, via-point, end) to 1e-6",
               worst <= 1e-6, "max constraint error " + ", ".join(f"{n} {e:.1e}" for n, e in err.items())),
@@ -70,12 +79,20 @@ def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figu
               "both-sets one", near["successful only"] < near["both"],
               f"mean distance to the failed mean over the first {k} points: successful-only "
               f"{near['successful only']:.1f}, both {near['both']:.1f}, failed-only {near['failed only']:.1f}"),
+        Claim("The failed-only reproduction stays in the scene: inside the demos' bounding box grown by 50 %",
+              fo_inside, f"largest excursion beyond the demos' bounding box: {max(fo_out, 0.0):.1%} of its size "
+              f"(y from {fo[:, 1].min():.1f} to {fo[:, 1].max():.1f}; demos {lo[1]:.1f} to {hi[1]:.1f})"),
     ]
+    how = {n: ("the default clearance was active: the model's own reproduction came closer to the failed mean "
+               + ("than that" if n == "failed only" else "than the successful demos are")
+               + " and was replaced by the certified clearance solution")
+           if cleared[n] else "the model's own reproduction was kept (no clearance solved)" for n in recs}
     notes = ["TLFSD library defaults for all three models (the paper used lambda 1e4 / 1e3 / 1e3 and 4 components)",
-             f"both: the model's mode selection keeps successful demo(s) {mode['both']} (the one farther from "
-             f"the failed demos) and eta = {eta['both'][0]:.3g}: the failed set acts through the mode choice",
-             "failed-only: no successful set, so the failed term's weight w_t uses the straight line from the "
-             "first to the last constraint, and eta = 0.9 eta* (the library's failed-only default)"]
+             f"both: the model's mode selection keeps successful demo(s) {mode['both']}, eta = {eta['both'][0]:.3g}; "
+             f"{how['both']}",
+             "failed-only: no successful set, so the failed term's weight is 0 (the concave term is what "
+             "overshoots) and the reproduction keeps 0.1 of the chord from the failed mean and each failed demo, "
+             f"inside half the chord of the first-to-last-constraint segment; {how['failed only']}"]
     fig_path = None
     if figure:
         fig, axes = new_figure(3, width=4.8, height=4.6)

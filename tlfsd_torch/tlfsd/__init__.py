@@ -30,6 +30,14 @@ solve
     :class:`Solution`: one batched reproduction, and its ``info`` dict.
 direct
     The reproduction differentiable in ``alpha`` / ``smoothness`` / ``failure_strength``.
+hazard
+    The clearance from the failed set (``failure="clearance"``): the rows (repellers, radii, the
+    bound) and where the quadratic's solution violates them, the certified local minimiser.
+active_set
+    The batched solver of the clearance problem (sequential convex / SQP steps, dual QPs on blocks
+    of ``H^{-1}``), its certificate and the implicit step that keeps it differentiable.
+clearance
+    The interior-point reference the active-set solver is tested against (the issue-13 prototype).
 distribution
     Samples and the dense mean / covariance of the Gaussian the objective defines.
 cost

@@ -41,8 +41,8 @@ def eta_grid(eta_critical: Tensor, config: TLFSDConfig, *, has_successful: bool,
 
     ``eta_critical (C,)`` (``inf`` where the failed term vanishes: weight 0); ``strict``: the
     configured ``eta`` itself (``G = 1``); ``failure_strength``: that fraction (``G = 1``); else
-    :data:`FRACTIONS` (or :data:`FAILED_ONLY_FRACTION` without successful demos). Capped at the
-    configured ``eta``.
+    :data:`FRACTIONS` (without successful demos :data:`FAILED_ONLY_FRACTION`, or 0 with
+    ``failure="clearance"``). Capped at the configured ``eta``.
     """
     dt, dev = eta_critical.dtype, eta_critical.device
     C = eta_critical.shape[0]
@@ -51,7 +51,8 @@ def eta_grid(eta_critical: Tensor, config: TLFSDConfig, *, has_successful: bool,
     if failure_strength is not None:
         fr = torch.as_tensor(failure_strength, dtype=dt, device=dev).reshape(1)
     elif not has_successful:
-        fr = torch.tensor([FAILED_ONLY_FRACTION], dtype=dt, device=dev)
+        # with the clearance the failed set acts through it; the concave term is what overshoots
+        fr = torch.tensor([0.0 if config.clearing else FAILED_ONLY_FRACTION], dtype=dt, device=dev)
     else:
         fr = torch.tensor(FRACTIONS, dtype=dt, device=dev)
     finite = torch.isfinite(eta_critical)

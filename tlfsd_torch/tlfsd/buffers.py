@@ -97,7 +97,9 @@ class FittedModule(nn.Module):
         bufs = dict(self.named_buffers(recurse=False))
         return {k: bufs[buffer_name(k)].detach().contiguous() for k in self._keys}
 
-    def _problem(self) -> Problem:
+    def problem(self) -> Problem:
+        """The fitted state, the settings and the plan cache as one :class:`~tlfsd_torch.tlfsd.problem.Problem`
+        (what every step of :mod:`tlfsd_torch.tlfsd` takes; rebuilt on each call, so never stale)."""
         return Problem(self.fitted(), self._config, self._cache)
 
     def _store(self, tensors: dict[str, Tensor]) -> None:

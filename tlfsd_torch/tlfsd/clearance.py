@@ -1,4 +1,4 @@
-"""Prototype (issue 13): a failure-driven reproduction that keeps a clearance from the failed demos.
+"""Reference (issue 13 prototype): the clearance reproduction by sequential interior-point QPs.
 
 What is solved
 --------------
@@ -61,9 +61,12 @@ rows (banded Cholesky of ``lag + sigma N^T N``, Debreu's lemma), which makes ``X
 minimiser. The problem is not convex (each clearance excludes a ball), so the certificate is
 local: the minimiser of the basin the start lies in. Cross-checked against scipy's SLSQP (tests).
 
-Limits of the prototype: Cartesian coordinate only and ``constraint_mode="exact"``; not wired into
-:class:`~tlfsd_torch.model.TLFSD` (it takes a fitted model and calls its public API only); not
-differentiable (it runs under ``no_grad``); 0.1-1 s per reproduction.
+Limits of the prototype: Cartesian coordinate only and ``constraint_mode="exact"``; not
+differentiable (it runs under ``no_grad``); 0.1-1 s per reproduction. The library's clearance
+(``failure="clearance"``) is :mod:`tlfsd_torch.tlfsd.hazard` with the active-set solver of
+:mod:`tlfsd_torch.tlfsd.active_set`; this module stays as the independent interior-point reference
+it is tested against (:func:`reference_solve`), and its functions start from the model's quadratic
+reproduction (``failure="weight"``).
 """
 
 from __future__ import annotations
@@ -84,7 +87,7 @@ if TYPE_CHECKING:
     from ..model import TLFSD
 
 __all__ = ["ClearanceConfig", "ClearanceProblem", "ClearanceResult", "build_problem", "solve_clearance",
-           "certificate", "clearance_reproduce", "clearance_refine", "interior_point_qp"]
+           "certificate", "clearance_reproduce", "clearance_refine", "interior_point_qp", "reference_solve"]
 
 
 @dataclass(frozen=True)
@@ -328,8 +331,13 @@ def build_problem(model: TLFSD, constraints: dict, config: ClearanceConfig | Non
     config = config or ClearanceConfig()
     if tuple(model.coordinates) != ("cartesian",) or model.constraint_mode != "exact":
         raise InputError("the clearance prototype supports coordinates=('cartesian',) and constraint_mode='exact'")
-    with torch.no_grad():
-        X0, info = model.reproduce(constraints, return_info=True)
+    failure = model.config.failure
+    try:  # the model's quadratic reproduction (its own clearance off), restored afterwards
+        model.configure(failure="weight")
+        with torch.no_grad():
+            X0, info = model.reproduce(constraints, return_info=True)
+    finally:
+        model.configure(failure=failure)
     if info["failed_mean"] is None:
         raise InputError("the clearance reproduction needs failed demonstrations")
     X0 = X0 if X0.ndim == 3 else X0[None]
@@ -793,3 +801,38 @@ def clearance_refine(model: TLFSD, constraints: dict, label: Any, *, max_iterati
         if ok:
             break
     return out
+
+
+def reference_solve(x0: Tensor, Hb: Tensor, rows: Any, index: Tensor, config: ClearanceConfig | None = None
+                    ) -> tuple[Tensor, Tensor, dict[str, Any]]:
+    """The clearance problem of :mod:`tlfsd_torch.tlfsd.hazard` solved by this module's interior point.
+
+    An independent solver for cross-checks (and the reference the active-set solver is tested
+    against): ``min (x - x0)^T H (x - x0)`` under ``rows`` (a
+    :class:`~tlfsd_torch.tlfsd.active_set.ClearanceRows`, data units), ``H`` the treated band ``Hb``
+    (``(1 or R, T, p+1, n, n)``, pinned points ``index`` as identity rows).
+
+    Returns ``(x (R, T, n), mu (R, K + P, T), certificate)``: the solution in data units, the
+    multipliers of ``J`` (``2 H (x - x0) = sum mu a``) and :func:`certificate` at it.
+    """
+    config = config or ClearanceConfig()
+    R, T, n = x0.shape
+    Hb = Hb.expand(R, *Hb.shape[1:])
+    length = rows.length
+    origin = x0[:, 0]
+    kappa = length**2 * torch.diagonal(Hb[:, :, 0], dim1=-2, dim2=-1).mean((-1, -2))
+    Hn = Hb * (length**2 / kappa)[:, None, None, None, None]
+    y0 = (x0 - origin[:, None]) / length[:, None, None]
+    rhs = band_matvec(Hn, y0)
+    L3 = length[:, None, None]
+    lin_b = (rows.lin_b - (rows.lin_a * origin[:, None, None]).sum(-1)) / L3
+    prob = ClearanceProblem(Hn, rhs, Hn, rhs, (rows.m - origin[:, None, None]) / length[:, None, None, None],
+                            rows.r / L3, rows.fallback, rows.mask, origin, length, kappa, index, rows.lin_a, lin_b,
+                            rows.lin_mask)
+    with torch.no_grad():
+        y, nu, *_ = _solve_bounded(prob, y0, config)
+        cert = certificate(prob, y, 2.0 * nu)
+    x = prob.to_data(y)
+    x[:, index] = x0[:, index]
+    mu = cert["mu"] * (kappa / length)[:, None, None]
+    return x, mu, cert

@@ -17,7 +17,7 @@ from ..objective import quadratic_value
 from .plan import treatment_of
 from .problem import Problem
 from .solve import reference_line
-from .terms import coordinate_weight, elastic_weight, failed_weight, weight_sum
+from .terms import coordinate_weight, elastic_weight, failed_weight, weight_sum, weights_in_force
 
 __all__ = ["objective_value"]
 
@@ -30,9 +30,10 @@ def objective_value(problem: Problem, X: Tensor, cons: Constraints, eta: float, 
     """
     cfg, enc = problem.config, problem.state.encodings
     J = 0.5 * elastic_weight(problem, mode) * (torch.diff(X, dim=-2) ** 2).sum(dim=(-1, -2))
-    norm = weight_sum(cfg)
+    alpha = weights_in_force(problem)
+    norm = weight_sum(cfg, alpha)
     for coord in cfg.coordinates:
-        wk = coordinate_weight(cfg, coord) / norm
+        wk = coordinate_weight(cfg, coord, alpha) / norm
         st = problem.stencil(coord)
         if problem.modes:
             e = enc.successful[coord][mode]

@@ -120,10 +120,11 @@ def reproduce_direct(problem: Problem, constraints: Any, ov: Overrides) -> Solut
     eta = _failure_weight(problem, chosen, eta_c, ov)
     H = A - eta[:, None, None, None, None] * F
     h = a - eta[:, None, None] * f
-    factor = banded_cholesky(treatment.matrix(H, cons))
+    band = treatment.matrix(H, cons)
+    factor = banded_cholesky(band)
     if not bool(factor.ok.all()):
         raise IndefiniteObjectiveError("internal: the differentiable solve did not factor below eta*",
                                        eta_critical=float(eta_c0.min()))
     ar = torch.arange(R, device=problem.device)
     X = factor.solve(treatment.rhs(H, h, cons)[ar, :, :, ar])  # problem r with its own values
-    return Solution(cons, chosen.plan, X, chosen.mode, chosen.grid, pidx, eta, eta_c)
+    return Solution(cons, chosen.plan, X, chosen.mode, chosen.grid, pidx, eta, eta_c, band)

@@ -14,6 +14,10 @@ points. With ``"penalty"`` constraints no point is pinned and the whole trajecto
 ``z ~ N(0, I)`` and ``Q_elim = U^T U`` the plan's banded factor (one banded triangular solve for
 all samples); the pinned rows of ``U^{-1} z`` are set to zero, which is exact because they are
 decoupled identity blocks of ``Q_elim``.
+
+The clearance from the failed set (:mod:`~tlfsd_torch.tlfsd.hazard`) is not part of this
+Gaussian: ``X*`` is the quadratic's minimiser, which equals :meth:`TLFSD.reproduce` wherever the
+clearance is not active (always with ``failure="weight"``).
 """
 
 from __future__ import annotations

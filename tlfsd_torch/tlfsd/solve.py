@@ -49,6 +49,9 @@ class Solution:
         models the problem itself).
     eta, eta_critical : Tensor
         ``(R,)`` the failure weight used and ``eta*``.
+    band : Tensor, optional
+        ``(R, T, p+1, n, n)`` the treated Hessian band of every problem, set where it carries an
+        autograd graph (differentiable overrides); else the plan's is used.
     """
 
     cons: Constraints
@@ -59,6 +62,7 @@ class Solution:
     candidate: Tensor
     eta: Tensor
     eta_critical: Tensor
+    band: Tensor | None = None
 
     @property
     def flat(self) -> Tensor:
