@@ -173,19 +173,25 @@ def _slack(problem: Problem, sol: Solution, ref: Tensor, mf: Tensor) -> Tensor:
     ``m_s - m_f``; ``tube2`` the largest squared Mahalanobis distance of a successful demo
     point), plus how far the model's own reproduction pinned on the successful mean (the same
     constraint indices, the values ``m_s(t_i)``) strays from it (the elastic term rounds corners).
+    It depends on the problem's mode and failure weight only: computed once per distinct pair.
     """
-    covs = torch.stack([e.cov for e in problem.modes])[sol.mode].detach()  # (R, T, n, n)
-    u = ref - mf
-    u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-300)
-    var = torch.einsum("rti,rtij,rtj->rt", u, covs, u).clamp_min(0)
     t2 = float(problem.state.tube2)
-    slack = math.sqrt(t2 if math.isfinite(t2) and t2 > 0 else 1.0) * var.sqrt()
+    k = math.sqrt(t2 if math.isfinite(t2) and t2 > 0 else 1.0)
+    key = sol.mode * sol.plan.etas.shape[1] + sol.grid
+    uniq, inverse = torch.unique(key, return_inverse=True)
+    first = torch.zeros(uniq.numel(), dtype=torch.long, device=key.device)
+    first.scatter_(0, inverse.flip(0), torch.arange(key.numel() - 1, -1, -1, device=key.device))
+    mode, grid, m_s, m_f = sol.mode[first], sol.grid[first], ref[first], mf[first]
+    cov = torch.stack([e.cov for e in problem.modes])[mode].detach()  # (U, T, n, n)
+    u = m_s - m_f
+    u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+    slack = k * torch.einsum("uti,utij,utj->ut", u, cov, u).clamp_min(0).sqrt()
     plan = sol.plan
-    if plan is None or plan.basis0 is None or sol.cons.index.numel() == 0:
-        return slack
-    cv = ref[:, sol.cons.index].reshape(ref.shape[0], -1)
-    own = affine(plan.basis0.detach(), plan.basisK.detach(), sol.mode, sol.grid, cv)
-    return slack + (own - ref).norm(dim=-1)
+    if plan.basis0 is not None and sol.cons.index.numel():
+        cv = m_s[:, sol.cons.index].reshape(m_s.shape[0], -1)
+        own = affine(plan.basis0.detach(), plan.basisK.detach(), mode, grid, cv)
+        slack = slack + (own - m_s).norm(dim=-1)
+    return slack[inverse]
 
 
 def _length(cons: Constraints, ref: Tensor) -> Tensor:
@@ -213,7 +219,7 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     fl = default_floor(problem.config, bool(problem.modes))
     ramp = clearance_ramp(cons.index, T, cfg.clearance_ramp, ref)
     if problem.modes:
-        r0 = torch.maximum(cfg.clearance * (ref - mf).norm(dim=-1) - _slack(problem, sol, ref, mf), fl * L[:, None])
+        r0 = torch.maximum(cfg.clearance * _norm(ref - mf) - _slack(problem, sol, ref, mf), fl * L[:, None])
     else:  # the straight line is no demonstration: the floor alone
         r0 = (fl * L)[:, None].expand(R, T)
     demos = problem.state.failed.detach() if fl > 0 else ref.new_zeros(0, T, n)
@@ -223,7 +229,7 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     free[cons.index] = False
     mask = (r > 0) & free
     fb = ref[:, None] - m
-    fb_n = fb.norm(dim=-1, keepdim=True)
+    fb_n = _norm(fb)[..., None]
     e0 = torch.zeros_like(fb)
     e0[..., 0] = 1.0
     fb = torch.where(fb_n > 1e-12 * L[:, None, None, None], fb / fb_n.clamp_min(1e-300), e0)
@@ -248,9 +254,15 @@ def default_floor(config: Any, has_successful: bool) -> float:
     return 0.0 if has_successful else 0.1
 
 
+def _norm(v: Tensor) -> Tensor:
+    """``|v|`` over the last (short) axis: a plain sum of squares, several times faster than
+    ``Tensor.norm`` there (measured on ``(1000, 1, 100, 3)``)."""
+    return (v * v).sum(-1).sqrt()
+
+
 def violation(rows: ClearanceRows, X: Tensor) -> Tensor:
     """``(R,)`` the largest violation of a clearance or bound row at ``X (R, T, n)``, relative to the chord."""
-    d = (X.detach()[:, None] - rows.m).norm(dim=-1)
+    d = _norm(X.detach().contiguous()[:, None] - rows.m)
     v = torch.where(rows.mask, rows.r - d, torch.full_like(d, -math.inf)).flatten(1).amax(-1)
     if rows.lin_b.shape[1]:
         lin = rows.lin_b - (rows.lin_a * X.detach()[:, None]).sum(-1)
@@ -378,7 +390,7 @@ def clearance_info(cleared: Cleared | None, X: Tensor, batched: bool) -> dict[st
         return None
     rows = cleared.rows
     R = X.shape[0]
-    d = (X.detach()[:, None] - rows.m).norm(dim=-1)
+    d = _norm(X.detach().contiguous()[:, None] - rows.m)
     margin = torch.where(rows.mask, d - rows.r, torch.full_like(d, math.inf)).flatten(1).amin(-1) / rows.length
     mu = X.new_zeros(R, rows.m.shape[1] + rows.lin_a.shape[1], X.shape[1])
     cert = violation(rows, X) <= 1e-9
