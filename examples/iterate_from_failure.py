@@ -2,26 +2,30 @@
 
 The model starts from the one failed demo (no successful ones), reproduces between its start and
 end, labels the reproduction automatically (failed when any point lies in the obstacle rectangle
-grown by its ``success_margin``; the obstacle is never shown to the model), adds it to the failed
-set, refits and repeats (``model.refine``). Writes ``out/iterate_from_failure.png``: the library
+grown by its ``success_margin``; the obstacle is never shown to the model) and repeats
+(``model.refine``): with the paper's failed term it adds the failed reproduction to the failed
+set and refits; with the clearance it doubles the clearance from the failed demo. Writes ``out/iterate_from_failure.png``: the library
 defaults (left) and the paper's settings with the paper's failed term (right).
 
 Measured (``python examples/iterate_from_failure.py``; points of the reproduction inside the grown
 rectangle per iteration):
 
-* library defaults (``failure="clearance"``: the failed-only reproduction keeps 0.1 of the chord from
-  the failed mean and from each failed demo, inside half the chord of the start-goal segment, and
-  each failure doubles that clearance): clear at iteration 3 (18, 33, 0 points inside);
+* library defaults (``failure="auto"``, the clearance: the failed-only reproduction keeps 0.1 of
+  the chord from the failed mean and the failed demo, inside half the chord of the start-goal
+  segment; each failure doubles that clearance, without a refit): clear at iteration 2 (20, 0
+  points inside) at the data's 75 points (``TLFSD()`` at 100 points clears at iteration 4:
+  the clearance is at the same phase, and the demo loops);
 * the paper's settings where they carry over (:data:`PAPER_SETTINGS`: 8 GMM components, the demo
-  indexed by time, not re-sampled by arc length, ``failure_strength=0.8``) with the default
-  clearance: clear at iteration 3 (3, 5, 0);
-* the paper's settings with the paper's failed term alone (``failure="weight"``, the library's
-  behaviour before issue 13): clear at iteration 2 (2, 0), as the paper's 3;
+  indexed by time, not re-sampled by arc length, ``failure_strength=0.8``, and the paper's failed
+  term alone, ``failure="weight"``): clear at iteration 2 (2, 0), as the paper's 3;
+* the paper's settings with the clearance (``failure="auto"``): clear at iteration 4;
 * ``failure="weight"`` with the library's other defaults (BIC, arc length, budgeted weight): not
-  clear within 5 iterations: each failed reproduction lies near the straight line and pulls the
-  failed mean towards it, which weakens the repulsion.
+  clear within 5 iterations (11, 17, 20, 20, 20): each failed reproduction lies near the straight
+  line and pulls the failed mean towards it, which weakens the repulsion.
 
-Run time about 20 s on one CPU thread, most of it the defaults' clearance solves.
+Run time: about a minute on one CPU thread, most of it the paper settings with the clearance
+(``failure_strength=0.8`` without successful demos pushes the quadratic's solution against the
+bound, and the clearance solves take many steps).
 
     OMP_NUM_THREADS=1 .venv/bin/python examples/iterate_from_failure.py
 """

@@ -247,6 +247,14 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     return ClearanceRows(m=m, r=r, mask=mask, fallback=fb, lin_a=la, lin_b=lb, lin_mask=lmask, length=L)
 
 
+def _bound_violation(rows: ClearanceRows, X: Tensor) -> Tensor:
+    """``(R,)`` the largest violation of a bound row at ``X``, relative to the chord (``-inf`` without one)."""
+    if rows.lin_b.shape[1] == 0:
+        return X.new_full((X.shape[0],), -math.inf)
+    lin = rows.lin_b - torch.einsum("rltn,rtn->rlt", rows.lin_a, X.detach())
+    return torch.where(rows.lin_mask, lin, torch.full_like(lin, -math.inf)).flatten(1).amax(-1) / rows.length
+
+
 def default_floor(config: Any, has_successful: bool) -> float:
     """The clearance floor in force (a fraction of the chord): the config's, else 0 with successful demos, 0.1 without."""
     if config.clearance_floor is not None:
@@ -370,6 +378,11 @@ def clear(problem: Problem, sol: Solution) -> tuple[Solution, Cleared | None]:
             res = solve_clearance_qp(x0.detach(), inv, Hb.detach(), sub, x_init=sol.X[idx].detach())
         graph = torch.is_grad_enabled() and (x0.requires_grad or Hb.requires_grad)
         X[idx] = implicit_step(res, x0, inv, sub) if graph else res.x
+        out_of_bound = _bound_violation(sub, res.x) > 1e-9
+        if bool(out_of_bound.any()):  # an unconverged solve never leaves the bound: keep x0, flagged uncertified
+            keep = idx[out_of_bound]
+            X[keep] = sol.X[keep]
+            res = replace(res, converged=res.converged & ~out_of_bound)
         parts.append((idx, res))
     return replace(sol, X=X), Cleared(rows, solved, parts)
 
