@@ -133,8 +133,9 @@ def bound_rows(first: Tensor, last: Tensor, away: Tensor, bound: float, T: int, 
 
     Along the chord ``e1``: ``-h <= e1^T (x - first) <= L + h``; across it (the first axis along
     ``away``, e.g. the failed mean's largest excursion) a slab (2-D) or a regular polygon with
-    ``faces`` sides (3-D) of half-width ``w = 0.97 bound L``, ``h = bound L sqrt(1 - 0.97^2)``: its
-    corners lie ``bound L`` from the segment. ``first, last, away (R, n)``, data units. Returns
+    ``faces`` sides (3-D) of half-width ``w = 0.97 b``, ``h = b sqrt(1 - 0.97^2)``,
+    ``b = 0.999 bound L``: its corners lie just inside ``bound L`` from the segment.
+    ``first, last, away (R, n)``, data units. Returns
     ``a (R, P, T, n)`` unit normals and ``b (R, P, T)`` (``P = 0`` for an infinite bound).
     """
     R, n = first.shape
@@ -143,7 +144,8 @@ def bound_rows(first: Tensor, last: Tensor, away: Tensor, bound: float, T: int, 
     chord = last - first
     L = chord.norm(dim=-1)
     basis = _frame(chord / L[:, None], away)
-    w, h = 0.97 * bound * L, bound * L * math.sqrt(1.0 - 0.97**2)
+    inner = 0.999 * bound * L  # corners just inside the capsule, so that solver tolerances keep points in it
+    w, h = 0.97 * inner, inner * math.sqrt(1.0 - 0.97**2)
     o1 = (basis[0] * first).sum(-1)
     rows = [(basis[0], o1 - h), (-basis[0], -(o1 + L + h))]
     across = [basis[1], -basis[1]] if n == 2 else [
