@@ -2,13 +2,13 @@
 
 The model sees one failed demonstration and nothing else; ``model.refine(constraints, label,
 max_iterations=3)`` reproduces between the demo's start and end, asks the labeller (here: "no
-point or segment inside the hidden box grown by a margin"), and after a failure appends the
-reproduction to the failed set, refits and tries again. With the library defaults
-(``failure="clearance"``) a failed-only reproduction keeps a clearance of ``clearance_floor`` times
-the chord (first 0.1) from the failed mean and from every failed demo, inside a bound (every point
-within half the chord of the start-goal segment: bounded by construction); each failure doubles
-the floor. ``failure="weight"`` (the paper's failed term at the budgeted weight, the default before
-issue 13) is run the same way for comparison.
+point or segment inside the hidden box grown by a margin"), and after a failure tries again.
+With the library defaults (the clearance) a failed-only reproduction keeps a clearance of
+``clearance_floor`` times the chord (first 0.1) from the failed mean and from every failed demo,
+inside a bound (every point within half the chord of the start-goal segment: bounded by
+construction), and bends smoothly (a small bending term); each failure doubles the floor (no
+refit). ``failure="weight"`` (the paper's failed term at the budgeted weight, the default before
+issue 13: each failure joins the failed set and the model is refitted) is run the same way.
 
 Rows: a generated layout (:func:`tlfsd_torch.testing.rescue.make_failed_only_layout`, 2-D, its own
 units and rotation) and, when the paper data is present (``../shared/data`` or ``$TLFSD_DATA``),
@@ -20,12 +20,10 @@ start-goal segment, dashed blue) and the constraints (black dots); the legend gi
 reproduction's path length (relative to the chord) and its number of turns sharper than 90 degrees.
 Writes ``OUT/failed_only.png`` and prints, per case and method, the iterations to success.
 
-Measured (this script): on the generated layout the defaults clear at iteration 3, ``failure="weight"``
-not within 3; on the paper data the defaults clear at iteration 3, ``failure="weight"`` not within
-3. The defaults' clearing reproductions are not smooth: the clearance is kept from each repeller at
-the same time index, so the path may cross a failed curve at another time and turn back sharply
-(length 3.4 and 2.1 times the chord, 3 and 2 turns sharper than 90 degrees). About 25 s on one CPU
-thread, most of it the paper data's clearance solves.
+Measured (this script): on the generated layout the defaults clear at iteration 1 (length 1.37
+chords), ``failure="weight"`` not within 3; on the paper data (75 points) the defaults clear at
+iteration 2 (1.83 chords, no turn sharper than 90 degrees), ``failure="weight"`` not within 3.
+About 3 s on one CPU thread.
 
     OMP_NUM_THREADS=1 .venv/bin/python examples/failed_only.py [--out OUT] [--seed SEED] [--data DIR]
 """
