@@ -99,32 +99,35 @@ def naive_loop(Hb: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 def clearance_rows_(add, R: int) -> None:
     """Rows for reproductions whose clearance is active: one start, and 1000 starts, per dimension."""
+    for n in (2, 3):
+        _clearance_case(add, R, n)
+
+
+def _clearance_case(add, R: int, n: int) -> None:
     from tlfsd_torch.testing.rescue import make_rescue_task
     from tlfsd_torch.tlfsd.plan import treatment_of
     from tlfsd_torch.tlfsd.solve import solve
 
-    for n in (2, 3):
-        task = make_rescue_task(np.random.default_rng(4 + n), n, seed=4 + n)
-        model = TLFSD(n_points=100).fit(task.successful, task.failed)
-        cons = task.constraints
-        _, info = model.reproduce(cons, return_info=True)
-        assert bool(info["clearance"]["solved"]) and bool(info["clearance"]["certified"]), "clearance not active"
-        add(f"reproduce, rescue T=100 n={n}, clearance active", timeit(lambda: model.reproduce(cons), R),
-            target=5.0)
-        rng = np.random.default_rng(1)
-        starts = cons[0] + 0.01 * task.scale * rng.standard_normal((1000, n))
-        many = {0: starts, -1: cons[-1]}
-        _, info = model.reproduce(many, return_info=True)
-        frac = float(info["clearance"]["solved"].double().mean())
-        sol = solve(model.problem(), many)
-        Hb = treatment_of(model.problem()).matrix(sol.plan.H[sol.candidate[:1], sol.grid[:1]], sol.cons)
-        # baseline: one LAPACK banded factor + solve (scipy solveh_banded) per start, the least a
-        # per-start loop pays for the quadratic alone (without any clearance)
-        abs_ = scipy_banded(Hb) * 1000
-        rhs = torch.randn(1000, 100, n, dtype=torch.float64)
-        base = timeit(lambda: scipy_loop(abs_, rhs), 3, warmup=1)
-        add(f"1000 starts, rescue n={n}, clearance active in {frac:.0%}", timeit(lambda: model.reproduce(many),
-            max(3, R // 4)), base, "LAPACK banded solve loop (x1000)", target=50.0)
+    task = make_rescue_task(np.random.default_rng(4 + n), n, seed=4 + n)
+    model = TLFSD(n_points=100).fit(task.successful, task.failed)
+    cons = task.constraints
+    _, info = model.reproduce(cons, return_info=True)
+    assert bool(info["clearance"]["solved"]) and bool(info["clearance"]["certified"]), "clearance not active"
+    add(f"reproduce, rescue T=100 n={n}, clearance active", timeit(lambda: model.reproduce(cons), R), target=5.0)
+    rng = np.random.default_rng(1)
+    starts = cons[0] + 0.01 * task.scale * rng.standard_normal((1000, n))
+    many = {0: starts, -1: cons[-1]}
+    _, info = model.reproduce(many, return_info=True)
+    frac = float(info["clearance"]["solved"].double().mean())
+    sol = solve(model.problem(), many)
+    Hb = treatment_of(model.problem()).matrix(sol.plan.H[sol.candidate[:1], sol.grid[:1]], sol.cons)
+    # baseline: one LAPACK banded factor + solve (scipy solveh_banded) per start, the least a
+    # per-start loop pays for the quadratic alone (without any clearance)
+    abs_ = scipy_banded(Hb) * 1000
+    rhs = torch.randn(1000, 100, n, dtype=torch.float64)
+    base = timeit(lambda: scipy_loop(abs_, rhs), 3, warmup=1)
+    add(f"1000 starts, rescue n={n}, clearance active in {frac:.0%}", timeit(lambda: model.reproduce(many),
+        max(3, R // 4)), base, "LAPACK banded solve loop (x1000)", target=50.0)
 
 
 def main() -> None:

@@ -100,22 +100,28 @@ def _numpy(X: Any) -> np.ndarray:
 
 def run_rescue(tasks: list[RescueTask], methods: dict[str, RescueMethod]) -> dict[str, Any]:
     """Every method on every task; per method the fractions of the module docstring and per-task records."""
-    out: dict[str, Any] = {}
-    for name, method in methods.items():
-        recs = []
-        for task in tasks:
-            t0 = time.perf_counter()
-            try:
-                got = method(task)
-                extra = {k: v for k, v in got.items() if k != "X"} if isinstance(got, dict) else {}
-                ev = {**task.evaluate(_numpy(got["X"] if isinstance(got, dict) else got)), **extra}
-            except Exception as exc:  # noqa: BLE001 - a failing task counts as a failure, the run goes on
-                ev = {"clear": False, "within": False, "constraints_met": False, "good": False,
-                      "error": f"{type(exc).__name__}: {exc}"}
-            ev.update({"seed": task.seed, "n": task.n, "time_s": time.perf_counter() - t0})
-            recs.append(ev)
-        out[name] = {"summary": _summary(recs, ("clear", "within", "constraints_met", "good")), "records": recs}
-    return out
+    def one(method: RescueMethod, task: RescueTask) -> dict[str, Any]:
+        got = method(task)
+        extra = {k: v for k, v in got.items() if k != "X"} if isinstance(got, dict) else {}
+        return {**task.evaluate(_numpy(got["X"] if isinstance(got, dict) else got)), **extra}
+
+    keys = ("clear", "within", "constraints_met", "good")
+    return {name: _records(tasks, lambda task, m=method: one(m, task), keys) for name, method in methods.items()}
+
+
+def _records(items: list[Any], run: Callable[[Any], dict[str, Any]], keys: tuple[str, ...]) -> dict[str, Any]:
+    """``run(item)`` timed on every item (an exception counts as a failure on every key; the run goes on),
+    with its summary."""
+    recs = []
+    for item in items:
+        t0 = time.perf_counter()
+        try:
+            ev = run(item)
+        except Exception as exc:  # noqa: BLE001 - a failing task counts as a failure, the run goes on
+            ev = {**dict.fromkeys(keys, False), "error": f"{type(exc).__name__}: {exc}"}
+        ev.update({"seed": item.seed, "n": item.n, "time_s": time.perf_counter() - t0})
+        recs.append(ev)
+    return {"summary": _summary(recs, keys), "records": recs}
 
 
 def _summary(recs: list[dict[str, Any]], keys: tuple[str, ...]) -> dict[str, Any]:
@@ -155,20 +161,9 @@ FAILED_ONLY_METHODS = ("one_shot", "refine", "weight_one_shot", "weight_refine")
 
 def run_failed_only(layouts: list[FailedOnlyLayout]) -> dict[str, Any]:
     """The failed-only methods on every layout (module docstring)."""
-    out: dict[str, Any] = {}
-    for name in FAILED_ONLY_METHODS:
-        recs = []
-        for lay in layouts:
-            t0 = time.perf_counter()
-            try:
-                ev = _failed_only_one(lay, name)
-            except Exception as exc:  # noqa: BLE001
-                ev = {"clear": False, "bounded": False, "constraints_met": False, "good": False,
-                      "error": f"{type(exc).__name__}: {exc}"}
-            ev.update({"seed": lay.seed, "n": lay.n, "time_s": time.perf_counter() - t0})
-            recs.append(ev)
-        out[name] = {"summary": _summary(recs, ("clear", "bounded", "constraints_met", "good")), "records": recs}
-    return out
+    keys = ("clear", "bounded", "constraints_met", "good")
+    return {name: _records(layouts, lambda lay, m=name: _failed_only_one(lay, m), keys)
+            for name in FAILED_ONLY_METHODS}
 
 
 def run_paper() -> dict[str, Any] | None:

@@ -4,8 +4,9 @@ The model starts from the one failed demo (no successful ones), reproduces betwe
 end, labels the reproduction automatically (failed when any point lies in the obstacle rectangle
 grown by its ``success_margin``; the obstacle is never shown to the model) and repeats
 (``model.refine``): with the paper's failed term it adds the failed reproduction to the failed
-set and refits; with the clearance it doubles the clearance from the failed demo. Writes ``out/iterate_from_failure.png``: the library
-defaults (left) and the paper's settings with the paper's failed term (right).
+set and refits; with the clearance it doubles the clearance from the failed demo. Writes
+``out/iterate_from_failure.png``: the library defaults (left) and the paper's settings with the
+paper's failed term (right).
 
 Measured (``python examples/iterate_from_failure.py``; points of the reproduction inside the grown
 rectangle per iteration):

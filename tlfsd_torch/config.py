@@ -249,7 +249,8 @@ class TLFSDConfig:
         _finite("clearance_ramp", self.clearance_ramp)
         _finite("clearance_floor", self.clearance_floor, allow_none=True)
         if self.clearance_ramp > 0.5:
-            raise InputError(f"clearance_ramp must be at most 0.5 (a fraction of the motion), got {self.clearance_ramp}")
+            raise InputError(f"clearance_ramp must be at most 0.5 (a fraction of the motion), "
+                             f"got {self.clearance_ramp}")
         if self.bound is not None and not (isinstance(self.bound, float) and self.bound > 0):
             raise InputError(f"bound must be a positive number (a fraction of the chord) or inf, got {self.bound!r}")
 

@@ -181,8 +181,8 @@ def _slack(problem: Problem, sol: Solution, ref: Tensor, mf: Tensor) -> Tensor:
     k = math.sqrt(t2 if math.isfinite(t2) and t2 > 0 else 1.0)
     key = sol.mode * sol.plan.etas.shape[1] + sol.grid
     uniq, inverse = torch.unique(key, return_inverse=True)
-    first = torch.zeros(uniq.numel(), dtype=torch.long, device=key.device)
-    first.scatter_(0, inverse.flip(0), torch.arange(key.numel() - 1, -1, -1, device=key.device))
+    ar = torch.arange(key.numel(), device=key.device)
+    first = ar.new_full((uniq.numel(),), key.numel()).scatter_reduce(0, inverse, ar, reduce="amin")  # one problem each
     mode, grid, m_s, m_f = sol.mode[first], sol.grid[first], ref[first], mf[first]
     cov = torch.stack([e.cov for e in problem.modes])[mode].detach()  # (U, T, n, n)
     u = m_s - m_f
@@ -238,15 +238,24 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     bound = cfg.bound if cfg.bound is not None else (math.inf if problem.modes else 0.5)
     if cons.index.numel() < 2:
         bound = math.inf
+    la, lb = _bound(cons, ref, mf, L, bound)
+    lmask = free.expand(R, la.shape[1], T).clone()
+    return ClearanceRows(m=m, r=r, mask=mask, fallback=fb, lin_a=la, lin_b=lb, lin_mask=lmask, length=L)
+
+
+def _bound(cons: Constraints, ref: Tensor, mf: Tensor, L: Tensor, bound: float) -> tuple[Tensor, Tensor]:
+    """:func:`bound_rows` around the chord of every problem, the first axis across it towards the failed
+    mean's largest excursion (nothing computed for an infinite bound)."""
+    R, T, n = ref.shape
+    if not math.isfinite(bound):
+        return bound_rows(ref[:, 0], ref[:, -1], ref[:, 0], bound, T)
     first, last = (cons.value[:, 0], cons.value[:, -1]) if cons.index.numel() >= 2 else (ref[:, 0], ref[:, -1])
     first, last = first.detach().expand(R, n), last.detach().expand(R, n)
     dev = mf - first[:, None]
     e1 = (last - first) / L[:, None]
     perp = dev - (dev * e1[:, None]).sum(-1, keepdim=True) * e1[:, None]
     away = perp[torch.arange(R), perp.norm(dim=-1).argmax(-1)]
-    la, lb = bound_rows(first, last, away, bound, T)
-    lmask = free.expand(R, la.shape[1], T).clone()
-    return ClearanceRows(m=m, r=r, mask=mask, fallback=fb, lin_a=la, lin_b=lb, lin_mask=lmask, length=L)
+    return bound_rows(first, last, away, bound, T)
 
 
 def _bound_violation(rows: ClearanceRows, X: Tensor) -> Tensor:
@@ -258,7 +267,8 @@ def _bound_violation(rows: ClearanceRows, X: Tensor) -> Tensor:
 
 
 def default_floor(config: Any, has_successful: bool) -> float:
-    """The clearance floor in force (a fraction of the chord): the config's, else 0 with successful demos, 0.1 without."""
+    """The clearance floor in force (a fraction of the chord): the config's, else 0 with successful
+    demos, 0.1 without."""
     if config.clearance_floor is not None:
         return float(config.clearance_floor)
     return 0.0 if has_successful else 0.1
@@ -274,10 +284,7 @@ def violation(rows: ClearanceRows, X: Tensor) -> Tensor:
     """``(R,)`` the largest violation of a clearance or bound row at ``X (R, T, n)``, relative to the chord."""
     d = _norm(X.detach().contiguous()[:, None] - rows.m)
     v = torch.where(rows.mask, rows.r - d, torch.full_like(d, -math.inf)).flatten(1).amax(-1)
-    if rows.lin_b.shape[1]:
-        lin = rows.lin_b - (rows.lin_a * X.detach()[:, None]).sum(-1)
-        v = torch.maximum(v, torch.where(rows.lin_mask, lin, torch.full_like(lin, -math.inf)).flatten(1).amax(-1))
-    return v / rows.length
+    return torch.maximum(v / rows.length, _bound_violation(rows, X))
 
 
 def _select_rows(rows: ClearanceRows, idx: Tensor) -> ClearanceRows:
@@ -299,13 +306,17 @@ def _inverse(problem: Problem, sol: Solution, idx: Tensor) -> tuple[Any, Tensor]
     """The inverse operator and band of problems ``idx``, which share one factor (or carry their own bands)."""
     own = sol.band is not None
     Hb = _band(problem, sol, idx if own else idx[:1])
-    T, n = Hb.shape[-4], Hb.shape[-1]
-    if T * n > DENSE_MAX:
-        return BandedInverse(banded_cholesky(Hb)), Hb
-    if not own and problem.modes and not torch.is_grad_enabled():
+    if Hb.shape[-4] * Hb.shape[-1] <= DENSE_MAX and not own and problem.modes and not torch.is_grad_enabled():
         key = (sol.cons.key, "inverse", int(sol.flat[idx[0]]))
-        return problem.cache.get(problem.state, problem.config, key, lambda: DenseInverse.from_band(Hb)), Hb
-    return DenseInverse.from_band(Hb), Hb
+        return problem.cache.get(problem.state, problem.config, key, lambda: _operator(Hb)), Hb
+    return _operator(Hb), Hb
+
+
+def _operator(Hb: Tensor) -> DenseInverse | BandedInverse:
+    """``H^{-1}`` of a band: dense up to :data:`DENSE_MAX` unknowns, else by banded solves."""
+    if Hb.shape[-4] * Hb.shape[-1] <= DENSE_MAX:
+        return DenseInverse.from_band(Hb)
+    return BandedInverse(banded_cholesky(Hb))
 
 
 def bending_band(T: int, n: int, weight: float, like: Tensor) -> Tensor:
@@ -374,8 +385,7 @@ def clear(problem: Problem, sol: Solution) -> tuple[Solution, Cleared | None]:
             x0 = sol.X[idx]
         else:
             Hb, x0 = bent
-            inv = DenseInverse.from_band(Hb) if Hb.shape[-4] * Hb.shape[-1] <= DENSE_MAX else BandedInverse(
-                banded_cholesky(Hb))
+            inv = _operator(Hb)
         with torch.no_grad():
             res = solve_clearance_qp(x0.detach(), inv, Hb.detach(), sub, x_init=sol.X[idx].detach())
         graph = torch.is_grad_enabled() and (x0.requires_grad or Hb.requires_grad)
@@ -408,7 +418,7 @@ def clearance_info(cleared: Cleared | None, X: Tensor, batched: bool) -> dict[st
     d = _norm(X.detach().contiguous()[:, None] - rows.m)
     margin = torch.where(rows.mask, d - rows.r, torch.full_like(d, math.inf)).flatten(1).amin(-1) / rows.length
     mu = X.new_zeros(R, rows.m.shape[1] + rows.lin_a.shape[1], X.shape[1])
-    cert = violation(rows, X) <= 1e-9
+    cert = ~cleared.solved  # unsolved problems met every row (that is why they were not solved)
     stat = X.new_zeros(R)
     steps = torch.zeros(R, dtype=torch.long, device=X.device)
     for idx, res in cleared.parts:
