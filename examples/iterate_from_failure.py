@@ -14,21 +14,25 @@ rectangle per iteration):
 * library defaults (``failure="auto"``, the clearance: the failed-only reproduction keeps 0.1 of
   the chord from the failed mean and the failed demo, inside half the chord of the start-goal
   segment; each failure doubles that clearance, without a refit): clear at iteration 2 (20, 0
-  points inside) at the data's 75 points (``TLFSD()`` at 100 points clears at iteration 4:
-  the clearance is at the same phase, and the demo loops);
+  points inside) at the data's 75 points; ``TLFSD()`` at its default 100 points, with the
+  constraints re-indexed to them (``d.constraints_at(100)``), also clears at iteration 2 (28, 0);
 * the paper's settings where they carry over (:data:`PAPER_SETTINGS`: 8 GMM components, the demo
   indexed by time, not re-sampled by arc length, ``failure_strength=0.8``, and the paper's failed
   term alone, ``failure="weight"``): clear at iteration 2 (2, 0), as the paper's 3;
-* the paper's settings with the clearance (``failure="auto"``): clear at iteration 4;
+* the paper's settings with the clearance (``failure="auto"``): clear at iteration 4 (3, 5, 5, 0);
 * ``failure="weight"`` with the library's other defaults (BIC, arc length, budgeted weight): not
   clear within 5 iterations (11, 17, 20, 20, 20): each failed reproduction lies near the straight
   line and pulls the failed mean towards it, which weakens the repulsion.
 
-Run time: about a minute on one CPU thread, most of it the paper settings with the clearance
+Run time: a little over a minute on one CPU thread (73 s measured), most of it the paper settings with the clearance
 (``failure_strength=0.8`` without successful demos pushes the quadratic's solution against the
 bound, and the clearance solves take many steps).
 
     OMP_NUM_THREADS=1 .venv/bin/python examples/iterate_from_failure.py
+
+The data's constraints are indexed in its own 75 samples; every run here uses
+``d.constraints_at(n_points)`` so that they sit at the same phase for the model's ``n_points``
+(passing ``d.constraints`` to ``TLFSD()``, 100 points, would pin the goal at index 74 of 100).
 """
 
 from __future__ import annotations
@@ -51,28 +55,31 @@ def obstacle_box(meta: dict, grow: bool = True) -> Box:
 
 
 PAPER_SETTINGS = {"n_components": 8, "resample": "time", "failure_strength": 0.8, "failure": "weight"}
+N_POINTS = 75  # the data's own sampling
 
 
-def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = True):
-    """Run the refinement on the paper data with ``TLFSD(n_points=75, **settings)``.
+def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = True, n_points: int = N_POINTS):
+    """Run the refinement on the paper data with ``TLFSD(n_points=n_points, **settings)``.
 
-    ``settings`` defaults to :data:`PAPER_SETTINGS`. Returns ``(history, data, box)``.
+    ``settings`` defaults to :data:`PAPER_SETTINGS`; the constraints are the data's, re-indexed to
+    ``n_points`` (``d.constraints_at(n_points)``). Returns ``(history, data, box)``.
     """
     settings = PAPER_SETTINGS if settings is None else settings
     d = load_paper_data("iterate_from_failure_2d")
     box = obstacle_box(d.meta)
+    cons = d.constraints_at(n_points)
 
     def label(X) -> bool:
         return not bool(box.contains(X.detach().cpu().numpy()).any())
 
-    model = TLFSD(n_points=75, **settings)
-    hist = model.refine(d.constraints, label, max_iterations=max_iterations, failed=d.failed)
+    model = TLFSD(n_points=n_points, **settings)
+    hist = model.refine(cons, label, max_iterations=max_iterations, failed=d.failed)
     if verbose:
-        print(f"TLFSD({', '.join(['n_points=75'] + [f'{k}={v!r}' for k, v in settings.items()])})")
+        print(f"TLFSD({', '.join([f'n_points={n_points}'] + [f'{k}={v!r}' for k, v in settings.items()])})")
         print(f"{'iteration':>9} {'label':>8} {'points inside':>14} {'constraint error':>17}")
         for s in hist.steps:
             X = s.trajectory.detach().cpu().numpy()
-            err = max(float(np.linalg.norm(X[i] - v)) for i, v in d.constraints.items())
+            err = max(float(np.linalg.norm(X[i] - v)) for i, v in cons.items())
             print(f"{s.iteration:>9} {'success' if s.label else 'failed':>8} {int(box.contains(X).sum()):>14} "
                   f"{err:>17.3g}")
         print(f"succeeded: {hist.succeeded} after {hist.n_iterations} iteration(s)\n")

@@ -102,3 +102,77 @@ def test_run_all_writes_report(tmp_path):
     assert (tmp_path / "writing_dmp_lte.png").stat().st_size > 10_000
     # the command line skips cleanly without data
     assert main(["--out", str(tmp_path / "x"), "--data", str(tmp_path / "nowhere")]) == 0
+
+
+# PaperData.constraints_at: the data's constraint indices re-indexed by phase for a model's n_points
+
+
+def test_constraints_at_own_sampling_equals_constraints():
+    from tlfsd_torch.paper_data import PAPER_SETS, load_paper_data
+
+    for name in PAPER_SETS:
+        d = load_paper_data(name)
+        c = d.constraints_at(d.n_points)
+        assert sorted(c) == sorted(d.constraints), name
+        for i, v in d.constraints.items():
+            np.testing.assert_array_equal(c[i], v)
+            assert c[i] is not v  # a copy: editing it leaves the data alone
+
+
+def test_constraints_at_maps_endpoints_to_ends():
+    from tlfsd_torch.paper_data import load_paper_data
+
+    d = load_paper_data("iterate_from_failure_2d")
+    assert d.n_points == 75 and sorted(d.constraints) == [0, 74]
+    for n in (2, 3, 50, 75, 100, 333):
+        c = d.constraints_at(n)
+        assert sorted(c) == [0, n - 1], n
+        np.testing.assert_array_equal(c[0], d.constraints[0])
+        np.testing.assert_array_equal(c[n - 1], d.constraints[74])
+
+
+def test_constraints_at_maps_interior_via_point_by_phase():
+    from tlfsd_torch.paper_data import load_paper_data
+
+    for name, via, cases in (("curves_2d", 25, {100: 51, 99: 50, 26: 13}),
+                             ("multicoordinate_2d", 65, {50: 32, 200: 131, 100: 65})):
+        d = load_paper_data(name)
+        T = d.n_points
+        assert via in d.constraints and 0 < via < T - 1
+        for n, j in cases.items():
+            c = d.constraints_at(n)
+            assert sorted(c) == [0, j, n - 1], (name, n)
+            assert j == round(via * (n - 1) / (T - 1))
+            assert abs(j / (n - 1) - via / (T - 1)) <= 0.5 / (n - 1)  # same phase, to half a sample
+            np.testing.assert_array_equal(c[j], d.constraints[via])
+
+
+def test_constraints_at_rejects_bad_n_points():
+    from tlfsd_torch.errors import ConstraintError, InputError, TooFewPointsError
+    from tlfsd_torch.paper_data import load_paper_data
+
+    d = load_paper_data("curves_2d")
+    for bad in (1, 0, -5):
+        with pytest.raises(TooFewPointsError, match="n_points"):
+            d.constraints_at(bad)
+    for bad in (2.5, 100.0, "100", None, True):
+        with pytest.raises(InputError, match="n_points"):
+            d.constraints_at(bad)
+    with pytest.raises(ValueError):  # InputError is a ValueError
+        d.constraints_at(1)
+    assert sorted(d.constraints_at(np.int64(100))) == [0, 51, 99]
+    # two points are too few for three constraints: the via-point and the goal would share index 1
+    with pytest.raises(ConstraintError, match="same index|both fall"):
+        d.constraints_at(2)
+
+
+def test_default_model_with_constraints_at_ends_at_the_goal():
+    from tlfsd_torch import TLFSD
+    from tlfsd_torch.paper_data import load_paper_data
+
+    d = load_paper_data("iterate_from_failure_2d")
+    model = TLFSD().fit(failed=d.failed)  # n_points=100, the data have 75
+    X = model.reproduce(d.constraints_at(model.n_points)).detach().cpu().numpy()
+    assert X.shape[0] == 100
+    np.testing.assert_allclose(X[0], d.constraints[0], atol=1e-6)
+    np.testing.assert_allclose(X[-1], d.constraints[74], atol=1e-6)

@@ -8,6 +8,7 @@ The folder is found from ``$TLFSD_DATA``, else ``<repo>/../shared/data``, else
 from __future__ import annotations
 
 import json
+import operator
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from .errors import ConstraintError, InputError, TooFewPointsError
 
 __all__ = ["PaperData", "find_data_dir", "load_paper_data", "PAPER_SETS"]
 
@@ -43,7 +44,12 @@ class PaperData:
     raw_successful, raw_failed : list of ndarray
         The demos before resampling, each ``(T_i, n)``.
     constraints : dict {int: ndarray (n,)}
-        The experiment's constraints at its ``constraint_index`` (empty if none).
+        The experiment's constraints at its ``constraint_index`` (empty if none). The indices are
+        in the data's own sampling, ``0 .. n_points - 1`` with :attr:`n_points` the demos' number
+        of samples (e.g. ``{0, 74}`` for the 75 samples of ``iterate_from_failure_2d``), not in a
+        model's: passed to a model with another ``n_points`` (``TLFSD()`` has 100) they pin the
+        points at the wrong phase, e.g. the goal at 74 % of the motion. Use
+        :meth:`constraints_at` ``(model_n_points)`` for a model's resolution.
     meta : dict
         The experiment's JSON (paper figure, obstacle or scene, reference settings, claim).
     """
@@ -58,8 +64,64 @@ class PaperData:
 
     @property
     def n_points(self) -> int:
+        """The demos' number of samples ``T``, the sampling that :attr:`constraints` indexes."""
         arr = self.successful if self.successful.shape[0] else self.failed
         return int(arr.shape[1])
+
+    def constraints_at(self, n_points: int) -> dict[int, np.ndarray]:
+        """The constraints re-indexed for a trajectory of ``n_points`` samples, by phase.
+
+        Index ``i`` of the data's :attr:`n_points` samples goes to
+        ``round(i * (n_points - 1) / (self.n_points - 1))`` (Python's ``round``, half to even):
+        the first sample maps to ``0`` and the last to ``n_points - 1`` exactly, and an interior
+        via-point keeps its fraction of the motion. Pass the result to a model built with the
+        same ``n_points``, e.g. ``TLFSD().refine(d.constraints_at(100), ...)``.
+
+        Parameters
+        ----------
+        n_points : int
+            The model's number of samples ``T'`` (at least 2).
+
+        Returns
+        -------
+        dict {int: ndarray (n,)}
+            The constraint points (float64 copies, each ``(n,)``) keyed by index in
+            ``0 .. n_points - 1``; ``constraints_at(self.n_points)`` equals :attr:`constraints`.
+            Empty where the experiment has no constraints.
+
+        Raises
+        ------
+        InputError
+            ``n_points`` is not an integer.
+        TooFewPointsError
+            ``n_points`` < 2 (an :class:`InputError`).
+        ConstraintError
+            Two constraints fall on the same index at this resolution (``n_points`` too small to
+            tell them apart), or a stored index is outside the data's sampling (an
+            :class:`InputError`).
+        """
+        if isinstance(n_points, bool | np.bool_):
+            raise InputError(f"n_points must be an integer >= 2, got {n_points!r}")
+        try:
+            n_new = operator.index(n_points)
+        except TypeError:
+            raise InputError(f"n_points must be an integer >= 2, got {n_points!r}") from None
+        if n_new < 2:
+            raise TooFewPointsError(f"n_points must be an integer >= 2, got {n_new}")
+        n_old = self.n_points
+        out: dict[int, np.ndarray] = {}
+        src: dict[int, int] = {}
+        for i, v in self.constraints.items():
+            if not -n_old <= i < n_old:
+                raise ConstraintError(f"constraint index {i} is outside the data's {n_old} samples")
+            i = i % n_old
+            j = 0 if i == 0 else (n_new - 1 if i == n_old - 1 else round(i * (n_new - 1) / (n_old - 1)))
+            if j in out:
+                raise ConstraintError(
+                    f"constraints {src[j]} and {i} of the data's {n_old} samples both fall on index {j} of "
+                    f"{n_new}; use more points")
+            out[j], src[j] = np.array(v, dtype=np.float64), i
+        return out
 
 
 def find_data_dir() -> Path | None:

@@ -103,8 +103,9 @@ def test_to_float32_follows_the_buffers(task):
     m = _fit(task, {"failure_strength": 0.5})
     cons = _cons(task)
     X64 = m.reproduce(cons)
+    size = m.plan_cache_size
     m.reproduce(cons)
-    assert m.plan_cache_size == 1
+    assert m.plan_cache_size == size >= 1  # a second reproduction builds nothing new
     m32 = _fit(task, {"failure_strength": 0.5}).to(torch.float32)
     assert m32.dtype == torch.float32 and m32.successful_.dtype == torch.float32
     assert m32.fitted_state()["mode_members"].dtype == torch.bool

@@ -55,7 +55,7 @@ from ..errors import InputError
 from ..solver import BandedCholesky, band_to_dense
 
 __all__ = ["ClearanceRows", "ClearanceSolution", "DenseInverse", "BandedInverse", "solve_clearance_qp",
-           "implicit_step"]
+           "implicit_step", "certificate", "kkt_matrix", "working_set", "stationarity", "second_order_test"]
 
 # memory bound of one batch chunk: problems * (working rows * n)^2 elements of the gathered blocks
 _CHUNK_ELEMENTS = 2**24
@@ -173,6 +173,24 @@ class DenseInverse:
         out = flat @ self.inv[0] if self.batch == 1 else (self.inv @ flat[..., None])[..., 0]
         return out.reshape(v.shape)
 
+    def apply_at(self, t: Tensor, f: Tensor) -> Tensor:
+        """``H^{-1} sum_j e_{t_j} f_j`` for ``t (R, k)`` long and ``f (R, k, n)``: ``(R, T, n)``.
+
+        Shared inverse: one product of the coefficients at the distinct times with the inverse's rows
+        there (a batch of starts touches few distinct times); else the rows of each problem's own.
+        """
+        R, k = t.shape
+        n = self.n
+        ar = torch.arange(n, device=t.device)
+        if self.batch == 1:
+            uniq, pos = torch.unique(t, return_inverse=True)
+            coef = f.new_zeros(R, uniq.numel(), n).index_put_(
+                (torch.arange(R, device=t.device)[:, None].expand_as(t), pos), f, accumulate=True)
+            return (coef.reshape(R, -1) @ self.inv[0][(uniq[:, None] * n + ar).reshape(-1)]).reshape(R, self.T, n)
+        flat = (t[:, :, None] * n + ar).reshape(R, k * n)
+        rows = self.inv[torch.arange(R, device=t.device)[:, None], flat]
+        return torch.einsum("rjq,rj->rq", rows, f.reshape(R, k * n)).reshape(R, self.T, n)
+
     def columns(self, t: Tensor) -> Tensor:
         """``t (R, k)`` long -> ``(R, T, n, k, n)``: the columns ``H^{-1}[:, :, t_j, :]``."""
         X5 = self._five()
@@ -228,6 +246,12 @@ class BandedInverse:
     def apply(self, v: Tensor) -> Tensor:
         """``H^{-1} v`` for ``v (R, T, n)``."""
         return self.factor.solve(v, columns=False)
+
+    def apply_at(self, t: Tensor, f: Tensor) -> Tensor:
+        """``H^{-1} sum_j e_{t_j} f_j`` for ``t (R, k)`` long and ``f (R, k, n)``: ``(R, T, n)``."""
+        R = t.shape[0]
+        ar = torch.arange(R, device=t.device)[:, None].expand_as(t)
+        return self.apply(f.new_zeros(R, self.T, self.n).index_put((ar, t), f, accumulate=True))
 
     def columns(self, t: Tensor) -> Tensor:
         """``t (R, k)`` long -> ``(R, T, n, k, n)``."""
@@ -478,6 +502,15 @@ def _cost(Hb: Tensor, d: Tensor) -> Tensor:
     return (d * _hmul(Hb, d)).sum((-1, -2))
 
 
+def stationarity(Hb: Tensor, x: Tensor, x0: Tensor, force: Tensor, length: Tensor) -> Tensor:
+    """``(R,)`` ``max_t |2 (H (x - x0))_t - force_t| / (h l)`` (``h`` the mean diagonal of ``H``): the
+    stationarity residual, with ``H`` applied from its band ``Hb (B, T, p+1, n, n)``; ``force (R, T, n)``
+    the rows' ``sum_i mu_i a_i``."""
+    h = _h_scale(Hb).expand(x.shape[0])
+    d = 2.0 * _hmul(Hb, x - x0) - force
+    return ((d * d) @ d.new_ones(d.shape[-1])).sqrt().amax(-1) / (h * length)  # faster than a sum over n
+
+
 def _residuals(x: Tensor, x0: Tensor, Hb: Tensor, rows: ClearanceRows, mu: Tensor,
                geo: _Geometry | None = None) -> tuple[Tensor, ...]:
     """``(stationarity, feasibility, complementarity, dual)`` at ``x`` with ``mu (R, Q)`` (module docstring;
@@ -487,7 +520,7 @@ def _residuals(x: Tensor, x0: Tensor, Hb: Tensor, rows: ClearanceRows, mu: Tenso
     h, L = _h_scale(Hb).expand(R), rows.length
     mu = torch.where(geo.mask, mu, 0.0)
     force = torch.einsum("rkt,rktn->rtn", mu.reshape(R, -1, T), geo.a.reshape(R, -1, T, n))
-    stat = (2.0 * _hmul(Hb, x - x0) - force).norm(dim=-1).amax(-1) / (h * L)
+    stat = stationarity(Hb, x, x0, force, L)
     if geo.c.shape[1] == 0:
         zero = x.new_zeros(R)
         return stat, zero, zero, zero
@@ -498,31 +531,41 @@ def _residuals(x: Tensor, x0: Tensor, Hb: Tensor, rows: ClearanceRows, mu: Tenso
 
 
 def _second_order(x: Tensor, inv: Inverse, rows: ClearanceRows, mu: Tensor, active: Tensor) -> Tensor:
-    """Lagrangian's Hessian PD on the active rows' tangent space, ``(R,)`` bool (module docstring).
-
-    At the times with an active row: ``(S / 2)^{-1} - C + sigma N`` (``C`` the curvature, ``N =
-    sum a a^T`` of the active rows, ``sigma = 1e6`` times the largest diagonal entry) by Cholesky.
-    """
+    """Lagrangian's Hessian PD on the active rows' tangent space, ``(R,)`` bool (module docstring):
+    :func:`second_order_test` on the active rows at ``x``."""
     R, T, n = x.shape
     geo = _geometry(x, rows)
     act = active & geo.mask
     if not bool(act.any()):
         return torch.ones(R, dtype=torch.bool, device=x.device)
     idx, valid = _working_set(act)
-    t = idx % T
     a = torch.where(valid[..., None], _take(geo.a, idx), 0.0)
     c = torch.where(valid & _take(geo.clear, idx), _take(mu, idx) / _take(geo.dist, idx), 0.0)
-    eye = torch.eye(n, dtype=x.dtype, device=x.device)
+    return second_order_test(inv, idx % T, a, c, valid)
+
+
+def second_order_test(inv: Inverse, t: Tensor, a: Tensor, c: Tensor, valid: Tensor) -> Tensor:
+    """The second-order sufficient condition at ``w`` active rows, ``(R,)`` bool.
+
+    ``t (R, w)`` the rows' times, ``a (R, w, n)`` their unit normals, ``c (R, w)`` their curvature
+    factor ``mu / |x_t - m|`` (0 for linear rows), ``valid (R, w)``. At the active times:
+    ``(S / 2)^{-1} - C + sigma N`` positive definite (``S`` the inverse's blocks there, ``C`` the
+    curvature ``c (I - a a^T)``, ``N = sum a a^T`` of the active rows, ``sigma = 1e6`` times the largest
+    diagonal entry of ``(S / 2)^{-1}``; Debreu's lemma), by Cholesky.
+    """
+    R, w, n = a.shape
+    T = inv.T
+    eye = torch.eye(n, dtype=a.dtype, device=a.device)
     aa = a[..., :, None] * a[..., None, :]
-    ar = torch.arange(R, device=x.device)[:, None].expand_as(t)
-    tsel = x.new_zeros(R, T).index_put_((ar, t), valid.to(x.dtype), accumulate=True) > 0
+    ar = torch.arange(R, device=a.device)[:, None].expand_as(t)
+    tsel = a.new_zeros(R, T).index_put_((ar, t), valid.to(a.dtype), accumulate=True) > 0
     tidx, tval = _working_set(tsel)  # the active times, ascending
     u = tidx.shape[1]
     pos = (tsel.long().cumsum(-1) - 1).clamp_min(0).gather(1, t)  # each row's place among them
-    C = x.new_zeros(R, u, n, n).index_put_((ar, pos), c[..., None, None] * (eye - aa), accumulate=True)
-    N = x.new_zeros(R, u, n, n).index_put_((ar, pos), aa, accumulate=True)
+    C = a.new_zeros(R, u, n, n).index_put_((ar, pos), c[..., None, None] * (eye - aa), accumulate=True)
+    N = a.new_zeros(R, u, n, n).index_put_((ar, pos), aa, accumulate=True)
     both = (tval[:, :, None] & tval[:, None, :])[:, :, None, :, None].expand(R, u, n, u, n).reshape(R, u * n, u * n)
-    big = torch.eye(u * n, dtype=x.dtype, device=x.device)
+    big = torch.eye(u * n, dtype=a.dtype, device=a.device)
     S = torch.where(both, 0.5 * inv.blocks(tidx).reshape(R, u * n, u * n), big)
     Ls, info = torch.linalg.cholesky_ex(S)
     Sinv = torch.cholesky_inverse(Ls)
@@ -765,6 +808,45 @@ def solve_clearance_qp(x0: Tensor, inverse: Inverse, Hb: Tensor, rows: Clearance
         return ClearanceSolution(*(torch.cat([getattr(p, f) for p in parts]) for f in fields))
 
 
+def kkt_matrix(S: Tensor, a: Tensor, C: Tensor, valid: Tensor) -> Tensor:
+    """The Jacobian of the contact KKT system in ``H^{-1}`` form, ``(R, w (n + 1), w (n + 1))``.
+
+    For ``F1 = z - x0_A - S (mu * a(z)) / 2`` and ``F2 = c_A(z)`` at ``w`` rows (one per time):
+    ``[[I - S C / 2, -S a / 2], [a^T, 0]]``; ``S (R, w, n, w, n)`` the inverse's blocks at the rows'
+    times, ``a (R, w, n)`` the rows' unit normals, ``C (R, w, n, n)`` their curvature
+    ``mu (I - a a^T) / |z - m|`` (0 for linear rows), ``valid (R, w)`` (padding rows are identity).
+    """
+    R, w, n = a.shape
+    S = S * (valid[:, :, None, None, None] & valid[:, None, None, :, None])
+    top = torch.eye(w * n, dtype=a.dtype, device=a.device) - 0.5 * torch.einsum(
+        "ripjq,rjqs->ripjs", S, C).reshape(R, w * n, w * n)
+    right = -0.5 * torch.einsum("ripjq,rjq->ripj", S, a).reshape(R, w * n, w)
+    low = a.new_zeros(R, w, w, n)
+    ar = torch.arange(w, device=a.device)
+    low[:, ar, ar] = a
+    corner = torch.diag_embed((~valid).to(a.dtype))
+    return torch.cat([torch.cat([top, right], -1), torch.cat([low.reshape(R, w, w * n), corner], -1)], -2)
+
+
+def certificate(x: Tensor, x0: Tensor, inverse: Inverse, Hb: Tensor, rows: ClearanceRows, mu: Tensor,
+                active: Tensor, tol: float) -> tuple[Tensor, tuple[Tensor, ...], Tensor]:
+    """The certificate of a candidate solution (module docstring), independent of how it was found.
+
+    ``mu, active (R, (K + L) T)`` (flat layout). Returns ``(converged, (stationarity, feasibility,
+    complementarity, dual), second_order)``: ``converged (R,)`` where all four residuals are below
+    ``tol`` (and finite), ``second_order (R,)`` the second-order sufficient condition.
+    """
+    r = _residuals(x, x0, Hb, rows, mu)
+    conv = (torch.stack(r) <= tol).all(0)  # False where not finite
+    return conv, r, _second_order(x, inverse, rows, mu, active)
+
+
+def working_set(sel: Tensor) -> tuple[Tensor, Tensor]:
+    """Indices ``(R, w)`` of the selected entries of ``sel (R, Q)`` (padded with unselected ones) and
+    their validity ``(R, w)`` bool; ``w >= 1``."""
+    return _working_set(sel)
+
+
 def _scatter_times(v: Tensor, t: Tensor, T: int) -> Tensor:
     """``sum_j e_{t_j} v_j``: ``v (R, w, n)`` at times ``t (R, w)`` -> ``(R, T, n)``."""
     R = v.shape[0]
@@ -800,15 +882,7 @@ def implicit_step(sol: ClearanceSolution, x0: Tensor, inverse: Inverse, rows: Cl
         c = torch.where(valid & _take(geo.clear, idx), _take(mu, idx) / _take(geo.dist.detach(), idx), 0.0)
         C = c[..., None, None] * (torch.eye(n, dtype=xs.dtype, device=xs.device) - a[..., :, None] * a[..., None, :])
         inv_d = inverse.detach()
-        S = inv_d.blocks(t) * (valid[:, :, None, None, None] & valid[:, None, None, :, None])
-        top = torch.eye(w * n, dtype=xs.dtype, device=xs.device) - 0.5 * torch.einsum(
-            "ripjq,rjqs->ripjs", S, C).reshape(R, w * n, w * n)
-        right = -0.5 * torch.einsum("ripjq,rjq->ripj", S, a).reshape(R, w * n, w)
-        low = torch.zeros(R, w, w, n, dtype=xs.dtype, device=xs.device)
-        ar = torch.arange(w, device=xs.device)
-        low[:, ar, ar] = a
-        corner = torch.diag_embed((~valid).to(xs.dtype))
-        K = torch.cat([torch.cat([top, right], -1), torch.cat([low.reshape(R, w, w * n), corner], -1)], -2)
+        K = kkt_matrix(inv_d.blocks(t), a, C, valid)
     rhs = torch.cat([-_take(e1, t).reshape(R, w * n), -e2], -1)
     sol_ = torch.linalg.solve(K, rhs[..., None])[..., 0]
     dz, dmu = sol_[:, : w * n].reshape(R, w, n), sol_[:, w * n:]

@@ -57,6 +57,7 @@ from ..objective import Stencil, quadratic_band
 from ..solver import banded_cholesky
 from .active_set import BandedInverse, ClearanceRows, ClearanceSolution, DenseInverse, implicit_step, solve_clearance_qp
 from .budget import affine
+from .contact import applies, solve_contacts
 from .plan import treatment_of
 from .problem import Problem
 from .solve import Solution, reference_line
@@ -175,25 +176,21 @@ def _slack(problem: Problem, sol: Solution, ref: Tensor, mf: Tensor) -> Tensor:
     ``m_s - m_f``; ``tube2`` the largest squared Mahalanobis distance of a successful demo
     point), plus how far the model's own reproduction pinned on the successful mean (the same
     constraint indices, the values ``m_s(t_i)``) strays from it (the elastic term rounds corners).
-    It depends on the problem's mode and failure weight only: computed once per distinct pair.
+    It depends on the problem's mode and failure weight only (:func:`_mode_rows` calls it once per
+    distinct pair).
     """
     t2 = float(problem.state.tube2)
     k = math.sqrt(t2 if math.isfinite(t2) and t2 > 0 else 1.0)
-    key = sol.mode * sol.plan.etas.shape[1] + sol.grid
-    uniq, inverse = torch.unique(key, return_inverse=True)
-    ar = torch.arange(key.numel(), device=key.device)
-    first = ar.new_full((uniq.numel(),), key.numel()).scatter_reduce(0, inverse, ar, reduce="amin")  # one problem each
-    mode, grid, m_s, m_f = sol.mode[first], sol.grid[first], ref[first], mf[first]
-    cov = torch.stack([e.cov for e in problem.modes])[mode].detach()  # (U, T, n, n)
-    u = m_s - m_f
-    u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+    cov = torch.stack([e.cov for e in problem.modes])[sol.mode].detach()  # (R, T, n, n)
+    u = ref - mf
+    u = u / _norm(u)[..., None].clamp_min(1e-300)
     slack = k * torch.einsum("uti,utij,utj->ut", u, cov, u).clamp_min(0).sqrt()
     plan = sol.plan
     if plan.basis0 is not None and sol.cons.index.numel():
-        cv = m_s[:, sol.cons.index].reshape(m_s.shape[0], -1)
-        own = affine(plan.basis0.detach(), plan.basisK.detach(), mode, grid, cv)
-        slack = slack + (own - m_s).norm(dim=-1)
-    return slack[inverse]
+        cv = ref[:, sol.cons.index].reshape(ref.shape[0], -1)
+        own = affine(plan.basis0.detach(), plan.basisK.detach(), sol.mode, sol.grid, cv)
+        slack = slack + _norm(own - ref)
+    return slack
 
 
 def _length(cons: Constraints, ref: Tensor) -> Tensor:
@@ -211,36 +208,80 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     """The clearances and the bound of ``sol``'s problems (module docstring), data units, detached.
 
     Repeller 0 is the failed mean; with a positive floor every failed demonstration (refinement
-    adds its failed reproductions to them) is one more, at the floor.
+    adds its failed reproductions to them) is one more, at the floor. What depends on a problem's
+    mode and failure weight only (the radii before the floor, the push directions) is computed once
+    per distinct pair and, for plan-based solutions of models with successful demos, cached with the
+    plan (it does not depend on the constraint values).
     """
     cfg, cons = problem.config, sol.cons
-    ref = _reference(problem, sol).detach()
-    R, T, n = ref.shape
-    mf = problem.failed.mean.detach().expand(R, T, n)
-    L = _length(cons, ref).detach()
+    R, T, n = sol.X.shape
     fl = default_floor(problem.config, bool(problem.modes))
-    ramp = clearance_ramp(cons.index, T, cfg.clearance_ramp, ref)
-    if problem.modes:
-        r0 = torch.maximum(cfg.clearance * _norm(ref - mf) - _slack(problem, sol, ref, mf), fl * L[:, None])
-    else:  # the straight line is no demonstration: the floor alone
-        r0 = (fl * L)[:, None].expand(R, T)
-    demos = problem.state.failed.detach() if fl > 0 else ref.new_zeros(0, T, n)
-    m = torch.cat([mf[:, None], demos[None].expand(R, -1, T, n)], 1)  # (R, 1 + N, T, n)
-    r = torch.cat([r0[:, None], (fl * L)[:, None, None].expand(R, demos.shape[0], T)], 1) * ramp
-    free = torch.ones(T, dtype=torch.bool, device=ref.device)
+    base, fb, ref = _mode_rows(problem, sol, fl > 0)
+    mf = problem.failed.mean.detach()
+    L = _length(cons, ref).detach()
+    ramp = clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X)
+    r0 = torch.maximum(base, fl * L[:, None]) if fl > 0 else base.clamp_min(0.0)
+    K = fb.shape[1]
+    if K > 1:
+        r = torch.cat([r0[:, None], (fl * L)[:, None, None].expand(R, K - 1, T)], 1) * ramp
+        m = torch.cat([mf.expand(R, 1, T, n), problem.state.failed.detach()[None].expand(R, -1, T, n)], 1)
+    else:
+        r, m = (r0 * ramp)[:, None], mf.expand(R, 1, T, n)
+    free = torch.ones(T, dtype=torch.bool, device=sol.X.device)
     free[cons.index] = False
     mask = (r > 0) & free
-    fb = ref[:, None] - m
-    fb_n = _norm(fb)[..., None]
-    e0 = torch.zeros_like(fb)
-    e0[..., 0] = 1.0
-    fb = torch.where(fb_n > 1e-12 * L[:, None, None, None], fb / fb_n.clamp_min(1e-300), e0)
     bound = cfg.bound if cfg.bound is not None else (math.inf if problem.modes else 0.5)
     if cons.index.numel() < 2:
         bound = math.inf
-    la, lb = _bound(cons, ref, mf, L, bound)
+    la, lb = _bound(cons, ref, mf.expand(R, T, n), L, bound)
     lmask = free.expand(R, la.shape[1], T).clone()
     return ClearanceRows(m=m, r=r, mask=mask, fallback=fb, lin_a=la, lin_b=lb, lin_mask=lmask, length=L)
+
+
+def _mode_rows(problem: Problem, sol: Solution, demos: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """``base (R, T)`` (failed mean's radius before the floor and the ramp: ``rho |m_s - m_f| - s_t``, or 0
+    without successful demos), ``fallback (R, K, T, n)`` (unit push directions, ``K = 1 + N`` with
+    ``demos``) and the reference ``(R, T, n)``; per distinct (mode, grid), cached where it can be."""
+    ref = _reference(problem, sol).detach()
+    R, T, n = ref.shape
+    if not problem.modes:  # the straight line depends on the constraint values: nothing to share
+        return ref.new_zeros(R, T), _push_directions(problem, ref, demos), ref
+    key = sol.mode * sol.plan.etas.shape[1] + sol.grid
+    uniq, inverse = torch.unique(key, return_inverse=True)
+    ar = torch.arange(R, device=key.device)
+    first = ar.new_full((uniq.numel(),), R).scatter_reduce(0, inverse, ar, reduce="amin")  # one problem each
+
+    def compute(j: Tensor) -> tuple[Tensor, Tensor]:
+        one = replace(sol, X=sol.X[j], mode=sol.mode[j], grid=sol.grid[j], candidate=sol.candidate[j],
+                      eta=sol.eta[j], eta_critical=sol.eta_critical[j])
+        r1 = ref[j]
+        mf = problem.failed.mean.detach().expand_as(r1)
+        base = problem.config.clearance * _norm(r1 - mf) - _slack(problem, one, r1, mf)
+        return base, _push_directions(problem, r1, demos)
+
+    if sol.band is None:
+        parts = [problem.cache.get(problem.state, problem.config, (sol.cons.key, "clearance", int(k), demos),
+                                   lambda j=j: compute(j[None])) for k, j in zip(uniq.tolist(), first, strict=True)]
+        base, fb = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+    else:
+        base, fb = compute(first)
+    return base[inverse], fb[inverse], ref
+
+
+def _push_directions(problem: Problem, ref: Tensor, demos: bool) -> Tensor:
+    """``(R, K, T, n)`` unit directions from each repeller to the reference (to push a point that sits
+    exactly on a repeller), ``e_0`` where the two coincide."""
+    R, T, n = ref.shape
+    mf = problem.failed.mean.detach().expand(R, T, n)
+    m = mf[:, None]
+    if demos:
+        m = torch.cat([m, problem.state.failed.detach()[None].expand(R, -1, T, n)], 1)
+    fb = ref[:, None] - m
+    fb_n = _norm(fb)[..., None]
+    extent = (ref.amax(1) - ref.amin(1)).norm(dim=-1).clamp_min(1e-300)
+    e0 = torch.zeros_like(fb)
+    e0[..., 0] = 1.0
+    return torch.where(fb_n > 1e-12 * extent[:, None, None, None], fb / fb_n.clamp_min(1e-300), e0)
 
 
 def _bound(cons: Constraints, ref: Tensor, mf: Tensor, L: Tensor, bound: float) -> tuple[Tensor, Tensor]:
@@ -275,9 +316,9 @@ def default_floor(config: Any, has_successful: bool) -> float:
 
 
 def _norm(v: Tensor) -> Tensor:
-    """``|v|`` over the last (short) axis: a plain sum of squares, several times faster than
-    ``Tensor.norm`` there (measured on ``(1000, 1, 100, 3)``)."""
-    return (v * v).sum(-1).sqrt()
+    """``|v|`` over the last (short) axis: a product of the squares with ones, several times faster than
+    ``Tensor.norm`` or a sum there (measured on ``(1000, 100, 3)``)."""
+    return ((v * v) @ v.new_ones(v.shape[-1])).sqrt()
 
 
 def violation(rows: ClearanceRows, X: Tensor) -> Tensor:
@@ -306,7 +347,7 @@ def _inverse(problem: Problem, sol: Solution, idx: Tensor) -> tuple[Any, Tensor]
     """The inverse operator and band of problems ``idx``, which share one factor (or carry their own bands)."""
     own = sol.band is not None
     Hb = _band(problem, sol, idx if own else idx[:1])
-    if Hb.shape[-4] * Hb.shape[-1] <= DENSE_MAX and not own and problem.modes and not torch.is_grad_enabled():
+    if Hb.shape[-4] * Hb.shape[-1] <= DENSE_MAX and not own and problem.modes and not Hb.requires_grad:
         key = (sol.cons.key, "inverse", int(sol.flat[idx[0]]))
         return problem.cache.get(problem.state, problem.config, key, lambda: _operator(Hb)), Hb
     return _operator(Hb), Hb
@@ -363,6 +404,22 @@ def _groups(problem: Problem, sol: Solution, idx: Tensor) -> list[Tensor]:
     return [idx[flat == f] for f in torch.unique(flat)]
 
 
+def _solve(x0: Tensor, inv: Any, Hb: Tensor, rows: ClearanceRows, x_init: Tensor) -> ClearanceSolution:
+    """The clearance solution of problems sharing one factor: contact Newton where it applies and certifies
+    (:mod:`~tlfsd_torch.tlfsd.contact`), the general solver for the rest."""
+    if not applies(rows):
+        return solve_clearance_qp(x0, inv, Hb, rows, x_init=x_init)
+    res = solve_contacts(x0, inv, Hb, rows)
+    bad = ~(res.converged & res.second_order)
+    if not bool(bad.any()):
+        return res
+    k = bad.nonzero()[:, 0]
+    slow = solve_clearance_qp(x0[k], inv.select(k), Hb if Hb.shape[0] == 1 else Hb[k], rows.select(k),
+                              x_init=x_init[k])
+    fields = ClearanceSolution.__dataclass_fields__
+    return ClearanceSolution(*(getattr(res, f).index_put((k,), getattr(slow, f)) for f in fields))
+
+
 def clear(problem: Problem, sol: Solution) -> tuple[Solution, Cleared | None]:
     """Apply the clearance to ``sol`` (module docstring): the new solution and what was done.
 
@@ -377,19 +434,26 @@ def clear(problem: Problem, sol: Solution) -> tuple[Solution, Cleared | None]:
         return sol, Cleared(rows, solved, [])
     X = sol.X.clone()
     parts = []
+    R = sol.X.shape[0]
     for idx in _groups(problem, sol, solved.nonzero()[:, 0]):
-        sub = _select_rows(rows, idx)
+        every = idx.numel() == R  # (all problems: no copies)
+        sub = rows if every else _select_rows(rows, idx)
+        xi = sol.X if every else sol.X[idx]
         bent = _failed_only_base(problem, sol, idx)
         if bent is None:
             inv, Hb = _inverse(problem, sol, idx)
-            x0 = sol.X[idx]
+            x0 = xi
         else:
             Hb, x0 = bent
             inv = _operator(Hb)
         with torch.no_grad():
-            res = solve_clearance_qp(x0.detach(), inv, Hb.detach(), sub, x_init=sol.X[idx].detach())
+            res = _solve(x0.detach(), inv, Hb.detach(), sub, xi.detach())
         graph = torch.is_grad_enabled() and (x0.requires_grad or Hb.requires_grad)
-        X[idx] = implicit_step(res, x0, inv, sub) if graph else res.x
+        new = implicit_step(res, x0, inv, sub) if graph else res.x
+        if every:
+            X = new.clone() if new is res.x else new
+        else:
+            X[idx] = new
         out_of_bound = _bound_violation(sub, res.x) > 1e-9
         if bool(out_of_bound.any()):  # an unconverged solve never leaves the bound: keep x0, flagged uncertified
             keep = idx[out_of_bound]
