@@ -177,3 +177,29 @@ def test_rows_it_does_not_take_raise():
         solve_contacts(x0, DenseInverse.from_band(Hb), Hb, two)
     with pytest.raises(InputError, match="do not fit"):
         solve_contacts(x0[:, :-1], DenseInverse.from_band(Hb), Hb, rows)
+
+
+def test_a_saddle_is_flagged_and_the_model_falls_back_to_the_general_solver():
+    """On this hazard task one start of 1000 lands contact Newton on a KKT point that is no minimum (the
+    path pushed straight out of a tiny ball next to the start); the reproduction is the general solver's."""
+    from tlfsd_torch.testing import make_task
+
+    task = make_task("hazard", seed=3, n=3)
+    model = TLFSD(n_points=100).fit(task.successful, task.failed)
+    cons = task.constraints
+    starts = cons[0] + 0.05 * task.scale * np.random.default_rng(0).standard_normal((1000, 3))
+    many = {0: starts[[31, 351, 929]], -1: cons[-1]}
+    problem = model.problem()
+    with torch.no_grad():
+        sol = solve(problem, many)
+        rows = clearance_rows(problem, sol)
+        assert bool((violation(rows, sol.X) > 1e-12).all())
+        Hb = treatment_of(problem).matrix(sol.plan.H[sol.candidate[:1], sol.grid[:1]], sol.cons)
+        inv = DenseInverse.from_band(Hb)
+        fast = solve_contacts(sol.X, inv, Hb, rows)
+        ref = solve_clearance_qp(sol.X, inv, Hb, rows, x_init=sol.X)
+    assert bool(fast.converged.all()) and fast.second_order.tolist() == [True, False, True]
+    assert bool(ref.converged.all()) and bool(ref.second_order.all())
+    X, info = model.reproduce(many, return_info=True)
+    assert bool(info["clearance"]["certified"].all())
+    torch.testing.assert_close(X.detach(), ref.x, rtol=0, atol=1e-9 * float(rows.length.max()))

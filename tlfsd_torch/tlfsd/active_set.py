@@ -182,14 +182,14 @@ class DenseInverse:
         R, k = t.shape
         n = self.n
         ar = torch.arange(n, device=t.device)
-        if self.batch == 1:
+        if self.batch == 1 and R * k > 16:  # (a few rows: gathered directly)
             uniq, pos = torch.unique(t, return_inverse=True)
             coef = f.new_zeros(R, uniq.numel(), n).index_put_(
                 (torch.arange(R, device=t.device)[:, None].expand_as(t), pos), f, accumulate=True)
             return (coef.reshape(R, -1) @ self.inv[0][(uniq[:, None] * n + ar).reshape(-1)]).reshape(R, self.T, n)
         flat = (t[:, :, None] * n + ar).reshape(R, k * n)
-        rows = self.inv[torch.arange(R, device=t.device)[:, None], flat]
-        return torch.einsum("rjq,rj->rq", rows, f.reshape(R, k * n)).reshape(R, self.T, n)
+        rows = self.inv[0][flat] if self.batch == 1 else self.inv[torch.arange(R, device=t.device)[:, None], flat]
+        return (f.reshape(R, 1, k * n) @ rows)[:, 0].reshape(R, self.T, n)
 
     def columns(self, t: Tensor) -> Tensor:
         """``t (R, k)`` long -> ``(R, T, n, k, n)``: the columns ``H^{-1}[:, :, t_j, :]``."""
@@ -544,35 +544,47 @@ def _second_order(x: Tensor, inv: Inverse, rows: ClearanceRows, mu: Tensor, acti
     return second_order_test(inv, idx % T, a, c, valid)
 
 
-def second_order_test(inv: Inverse, t: Tensor, a: Tensor, c: Tensor, valid: Tensor) -> Tensor:
+def second_order_test(inv: Inverse, t: Tensor, a: Tensor, c: Tensor, valid: Tensor, distinct: bool = False) -> Tensor:
     """The second-order sufficient condition at ``w`` active rows, ``(R,)`` bool.
 
     ``t (R, w)`` the rows' times, ``a (R, w, n)`` their unit normals, ``c (R, w)`` their curvature
     factor ``mu / |x_t - m|`` (0 for linear rows), ``valid (R, w)``. At the active times:
     ``(S / 2)^{-1} - C + sigma N`` positive definite (``S`` the inverse's blocks there, ``C`` the
     curvature ``c (I - a a^T)``, ``N = sum a a^T`` of the active rows, ``sigma = 1e6`` times the largest
-    diagonal entry of ``(S / 2)^{-1}``; Debreu's lemma), by Cholesky.
+    diagonal entry of ``(S / 2)^{-1}``; Debreu's lemma), by Cholesky. ``distinct``: the valid rows are
+    at distinct times (one row per time; nothing to gather).
     """
     R, w, n = a.shape
-    T = inv.T
     eye = torch.eye(n, dtype=a.dtype, device=a.device)
     aa = a[..., :, None] * a[..., None, :]
-    ar = torch.arange(R, device=a.device)[:, None].expand_as(t)
-    tsel = a.new_zeros(R, T).index_put_((ar, t), valid.to(a.dtype), accumulate=True) > 0
-    tidx, tval = _working_set(tsel)  # the active times, ascending
-    u = tidx.shape[1]
-    pos = (tsel.long().cumsum(-1) - 1).clamp_min(0).gather(1, t)  # each row's place among them
-    C = a.new_zeros(R, u, n, n).index_put_((ar, pos), c[..., None, None] * (eye - aa), accumulate=True)
-    N = a.new_zeros(R, u, n, n).index_put_((ar, pos), aa, accumulate=True)
+    if distinct:
+        tidx, tval, u = t, valid, w
+        C, N = c[..., None, None] * (eye - aa), aa
+    else:
+        ar = torch.arange(R, device=a.device)[:, None].expand_as(t)
+        tsel = a.new_zeros(R, inv.T).index_put_((ar, t), valid.to(a.dtype), accumulate=True) > 0
+        tidx, tval = _working_set(tsel)  # the active times, ascending
+        u = tidx.shape[1]
+        pos = (tsel.long().cumsum(-1) - 1).clamp_min(0).gather(1, t)  # each row's place among them
+        C = a.new_zeros(R, u, n, n).index_put_((ar, pos), c[..., None, None] * (eye - aa), accumulate=True)
+        N = a.new_zeros(R, u, n, n).index_put_((ar, pos), aa, accumulate=True)
+    M, ok = _reduced_hessian(inv, tidx, tval, C, N)
+    _, info = torch.linalg.cholesky_ex(M)
+    return ok & (info == 0)
+
+
+def _reduced_hessian(inv: Inverse, tidx: Tensor, tval: Tensor, C: Tensor, N: Tensor) -> tuple[Tensor, Tensor]:
+    """``(S / 2)^{-1} - C + sigma N`` at the active times ``tidx (R, u)`` (:func:`second_order_test`),
+    ``(R, u n, u n)``, and whether ``S / 2`` was positive definite ``(R,)``."""
+    R, u, n = C.shape[:3]
     both = (tval[:, :, None] & tval[:, None, :])[:, :, None, :, None].expand(R, u, n, u, n).reshape(R, u * n, u * n)
-    big = torch.eye(u * n, dtype=a.dtype, device=a.device)
+    big = torch.eye(u * n, dtype=C.dtype, device=C.device)
     S = torch.where(both, 0.5 * inv.blocks(tidx).reshape(R, u * n, u * n), big)
     Ls, info = torch.linalg.cholesky_ex(S)
     Sinv = torch.cholesky_inverse(Ls)
     sigma = 1e6 * torch.diagonal(Sinv, dim1=-2, dim2=-1).amax(-1)
     G = torch.where(tval[..., None, None], sigma[:, None, None, None] * N - C, 0.0)
-    _, info2 = torch.linalg.cholesky_ex(Sinv + _blockdiag(G.reshape(R, u, n, n)))
-    return (info == 0) & (info2 == 0)
+    return Sinv + _blockdiag(G.reshape(R, u, n, n)), info == 0
 
 
 # ----------------------------------------------------------------------------------------------

@@ -38,7 +38,14 @@ import torch
 from torch import Tensor
 
 from ..errors import InputError
-from .active_set import ClearanceRows, ClearanceSolution, Inverse, second_order_test, stationarity, working_set
+from .active_set import (
+    ClearanceRows,
+    ClearanceSolution,
+    Inverse,
+        second_order_test,
+    stationarity,
+    working_set,
+)
 
 __all__ = ["solve_contacts", "applies"]
 
@@ -90,8 +97,8 @@ def _newton(z: Tensor, mu: Tensor, x0: Tensor, m: Tensor, r: Tensor, S: Tensor, 
     tolL = tol * L
     ok = torch.zeros(R, dtype=torch.bool, device=z.device)
     for _ in range(steps):
-        d, dist = _distance(z, m)
-        dist = dist.clamp_min(1e-300)
+        d = z - m
+        dist = torch.linalg.vector_norm(d, dim=-1).clamp_min(1e-300)
         u = d * (vf / dist)[..., None]
         Ub = (u[..., None] * blk).reshape(R, wn, w)  # block-diagonal normals
         SU = Sf @ Ub
@@ -103,11 +110,11 @@ def _newton(z: Tensor, mu: Tensor, x0: Tensor, m: Tensor, r: Tensor, S: Tensor, 
         C = (mu / dist * vf)[..., None, None] * (eye - u[..., :, None] * u[..., None, :])
         Cb = (C[:, :, :, None, :] * blk[..., None]).reshape(R, wn, wn)
         K = torch.cat([torch.cat([eye_wn - 0.5 * Sf @ Cb, -0.5 * SU], -1), torch.cat([Ub.mT, corner], -1)], -2)
-        delta, info = torch.linalg.solve_ex(K, -e)
-        delta = torch.where(((info == 0) & ~ok)[:, None], delta, 0.0)
+        # a singular K gives non-finite steps, caught below; converged problems take their (tiny) step too
+        delta = torch.linalg.solve_ex(K, -e)[0]
         dz, dmu = delta[:, :wn].reshape(R, w, n), delta[:, wn:]
-        move = ((dz * dz) @ dz.new_ones(n)).sqrt()
-        scale = (0.5 * dist / move.clamp_min(1e-300)).clamp(max=1.0).amin(-1, keepdim=True)  # keep clear of m
+        move = torch.linalg.vector_norm(dz, dim=-1)
+        scale = (0.5 * dist / move).clamp(max=1.0).amin(-1, keepdim=True)  # keep clear of the repellers
         z = z + scale[..., None] * dz
         mu = mu + scale * dmu
     finite = torch.isfinite(z).flatten(1).all(-1) & torch.isfinite(mu).all(-1)
@@ -146,6 +153,15 @@ class _Contacts:
         out = torch.zeros_like(self.valid).scatter_(1, pos[:, None], True) & where[:, None]
         self.valid = self.valid & ~out
         self.mu = torch.where(out, 0.0, self.mu)
+
+    def scatter(self, T: int) -> tuple[Tensor, Tensor]:
+        """``(mu (R, T), active (R, T))``: the multipliers at their times, and where they are positive."""
+        R = self.idx.shape[0]
+        ar = torch.arange(R, device=self.idx.device)[:, None].expand_as(self.idx)
+        mu = self.z.new_zeros(R, T).index_put((ar, self.idx), torch.where(self.valid, self.mu, 0.0), accumulate=True)
+        act = torch.zeros(R, T, dtype=torch.bool, device=self.idx.device).index_put(
+            (ar, self.idx), self.valid & (self.mu > 0), accumulate=True)
+        return mu, act
 
     def mask(self, T: int) -> Tensor:
         """``(R, T)`` bool: the contact times."""
@@ -199,71 +215,89 @@ def solve_contacts(x0: Tensor, inverse: Inverse, Hb: Tensor, rows: ClearanceRows
     _check(x0, inverse, Hb, rows)
     with torch.no_grad():
         R, T, n = x0.shape
-        x0 = x0.detach().contiguous()
-        m, r, mask, L = rows.m[:, 0].detach(), rows.r[:, 0].detach(), rows.mask[:, 0], rows.length.detach()
-        inv = inverse.detach()
-        h = torch.diagonal(Hb[:, :, 0], dim1=-2, dim2=-1).mean((-1, -2)).detach()
-        x = x0
-        d, dist = _distance(x, m)
-        c = dist - r
-        live = (mask & (c < -tol * L[:, None])).any(-1)
-        ct = _Contacts(*_joining(inv, m, r, d, dist, _deepest(c, mask & (c < -tol * L[:, None]))))
-        failed = torch.zeros_like(live)
-        steps = torch.zeros(R, dtype=torch.long, device=x0.device)
-        for _ in range(max_changes):
-            if not bool(live.any()):
-                break
-            idx, valid = ct.idx, ct.valid
-            mA, rA = _gather(m, idx), _gather(r, idx)
-            z, mu, ok = _newton(ct.z, ct.mu, _gather(x0, idx), mA, rA, inv.blocks(idx), valid, L, tol,
-                                newton_steps)
-            ct.z, ct.mu = torch.where(live[:, None, None], z, ct.z), torch.where(live[:, None], mu, ct.mu)
-            dA, distA = _distance(ct.z, mA)
-            f = torch.where(valid, ct.mu / distA.clamp_min(1e-300), 0.0)[..., None] * dA
-            x = torch.where(live[:, None, None], x0 + 0.5 * inv.apply_at(idx, f), x)
-            failed = failed | (live & ~ok)
-            live = live & ok
-            steps = steps + live.long()
-            d, dist = _distance(x, m)
-            c = dist - r
-            neg = valid & (ct.mu < -tol * (h * L)[:, None])
-            has_neg = neg.any(-1)
-            # the most negative multiplier leaves; else the deepest point of every violated run joins
-            ct.leave(torch.where(neg, ct.mu, torch.full_like(ct.mu, torch.inf)).argmin(-1), has_neg & live)
-            viol = mask & ~ct.mask(T) & (c < -tol * L[:, None])
-            join = _deepest(c, viol) & (~has_neg & live)[:, None]
-            if bool(join.any()):
-                ct.join(*_joining(inv, m, r, d, dist, join))
-            live = live & (has_neg | viol.any(-1))
-        conv, res, so = _certify(x, x0, inv, Hb, h, L, ct, m, c, mask, tol)
-        conv = conv & ~failed & ~live
-        full = ct.valid.shape
-        ar = torch.arange(R, device=x0.device)[:, None].expand(full)
-        mu_t = x0.new_zeros(R, T).index_put((ar, ct.idx), torch.where(ct.valid, ct.mu, 0.0), accumulate=True)
-        active = torch.zeros(R, T, dtype=torch.bool, device=x0.device).index_put((ar, ct.idx), ct.valid & (ct.mu > 0),
-                                                                                accumulate=True)
+        pb = _Problems(x0.detach().contiguous(), inverse.detach(), Hb.detach(), rows, tol)
+        d, dist = _distance(pb.x0, pb.m)
+        c = dist - pb.r
+        viol = pb.mask & (c < -tol * pb.L[:, None])
+        ct = _Contacts(*_joining(pb.inv, pb.m, pb.r, d, dist, _deepest(c, viol)))
+        x, ct, c, ok, steps = _run(pb, ct, viol.any(-1), max_changes, newton_steps)
+        conv, res, so = _certify(pb, x, ct, c)
+        conv = conv & ok
+        mu_t, active = ct.scatter(T)
         return ClearanceSolution(x, mu_t[:, None], active[:, None], steps, conv, *res, so, torch.zeros_like(steps))
 
 
-def _certify(x: Tensor, x0: Tensor, inv: Inverse, Hb: Tensor, h: Tensor, L: Tensor, ct: _Contacts, m: Tensor,
-             c: Tensor, mask: Tensor, tol: float) -> tuple[Tensor, tuple[Tensor, ...], Tensor]:
+class _Problems:
+    """The data of ``R`` one-repeller problems, detached (rows squeezed to ``(R, T, ...)``)."""
+
+    def __init__(self, x0: Tensor, inv: Inverse, Hb: Tensor, rows: ClearanceRows, tol: float) -> None:
+        self.x0, self.inv, self.Hb, self.tol = x0, inv, Hb, tol
+        self.m, self.r, self.mask = rows.m[:, 0].detach(), rows.r[:, 0].detach(), rows.mask[:, 0]
+        self.L = rows.length.detach()
+        self.h = torch.diagonal(Hb[:, :, 0], dim1=-2, dim2=-1).mean((-1, -2)).expand(x0.shape[0])
+
+
+def _run(pb: _Problems, ct: _Contacts, live: Tensor, max_changes: int, newton_steps: int
+         ) -> tuple[Tensor, _Contacts, Tensor, Tensor, Tensor]:
+    """The active-set loop (module docstring) from contacts ``ct`` on the ``live`` problems.
+
+    Returns ``(x, contacts, c, ok, steps)``: ``c (R, T)`` the rows' values at ``x``, ``ok (R,)`` every
+    Newton solve converged and the contact set settled.
+    """
+    x0, inv, m, r, mask, L, tol = pb.x0, pb.inv, pb.m, pb.r, pb.mask, pb.L, pb.tol
+    R, T, n = x0.shape
+    x = x0
+    failed = torch.zeros_like(live)
+    steps = torch.zeros(R, dtype=torch.long, device=x0.device)
+    c = None
+    for _ in range(max_changes):
+        if not bool(live.any()):
+            break
+        idx, valid = ct.idx, ct.valid
+        mA, rA = _gather(m, idx), _gather(r, idx)
+        z, mu, ok = _newton(ct.z, ct.mu, _gather(x0, idx), mA, rA, inv.blocks(idx), valid, L, tol, newton_steps)
+        ct.z, ct.mu = torch.where(live[:, None, None], z, ct.z), torch.where(live[:, None], mu, ct.mu)
+        dA, distA = _distance(ct.z, mA)
+        f = torch.where(valid, ct.mu / distA.clamp_min(1e-300), 0.0)[..., None] * dA
+        x = torch.where(live[:, None, None], x0 + 0.5 * inv.apply_at(idx, f), x)
+        failed = failed | (live & ~ok)
+        live = live & ok
+        steps = steps + live.long()
+        d, dist = _distance(x, m)
+        c = dist - r
+        neg = valid & (ct.mu < -tol * (pb.h * L)[:, None])
+        has_neg = neg.any(-1)
+        # the most negative multiplier leaves; else the deepest point of every violated run joins
+        ct.leave(torch.where(neg, ct.mu, torch.full_like(ct.mu, torch.inf)).argmin(-1), has_neg & live)
+        viol = mask & ~ct.mask(T) & (c < -tol * L[:, None])
+        join = _deepest(c, viol) & (~has_neg & live)[:, None]
+        if bool(join.any()):
+            ct.join(*_joining(inv, m, r, d, dist, join))
+        live = live & (has_neg | viol.any(-1))
+    if c is None:
+        c = _distance(x, m)[1] - r
+    return x, ct, c, ~failed & ~live, steps
+
+
+def _certify(pb: _Problems, x: Tensor, ct: _Contacts, c: Tensor) -> tuple[Tensor, tuple[Tensor, ...], Tensor]:
     """The general solver's certificate (:func:`~tlfsd_torch.tlfsd.active_set.certificate`) on the contact
     arrays: ``(converged, (stationarity, feasibility, complementarity, dual), second_order)``; ``c (R, T)``
     the rows' values at ``x``."""
     idx, valid = ct.idx, ct.valid
-    dA, distA = _distance(_gather(x, idx), _gather(m, idx))
+    L, h = pb.L, pb.h
+    dA, distA = _distance(_gather(x, idx), _gather(pb.m, idx))
     distA = distA.clamp_min(1e-300)
     a = dA / distA[..., None] * valid[..., None]
     mu = torch.where(valid, ct.mu, 0.0)
     R, T, n = x.shape
     ar = torch.arange(R, device=x.device)[:, None].expand_as(idx)
     force = x.new_zeros(R, T, n).index_put((ar, idx), mu[..., None] * a, accumulate=True)
-    stat = stationarity(Hb, x, x0, force, L)
-    feas = (-torch.where(mask, c, torch.inf).amin(-1)).clamp_min(0) / L
+    stat = stationarity(pb.Hb, x, pb.x0, force, L)
+    feas = (-torch.where(pb.mask, c, torch.inf).amin(-1)).clamp_min(0) / L
     comp = (mu * torch.where(valid, _gather(c, idx), 0.0)).abs().amax(-1) / (h * L * L)
     dual = (-mu.amin(-1)).clamp_min(0) / (h * L)
     r = (stat, feas, comp, dual)
-    conv = (torch.stack(r) <= tol).all(0)  # False where not finite
+    conv = (torch.stack(r) <= pb.tol).all(0)  # False where not finite
     act = valid & (mu > 0)
-    so = second_order_test(inv, idx, a * act[..., None], torch.where(act, mu / distA, 0.0), act)
+    so = second_order_test(pb.inv, idx, a * act[..., None], torch.where(act, mu / distA, 0.0), act, distinct=True)
     return conv, r, so

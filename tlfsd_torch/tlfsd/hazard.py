@@ -219,7 +219,8 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     base, fb, ref = _mode_rows(problem, sol, fl > 0)
     mf = problem.failed.mean.detach()
     L = _length(cons, ref).detach()
-    ramp = clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X)
+    ramp = problem.cache.get(problem.state, cfg, (cons.key, "ramp"),
+                             lambda: clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X.detach()))
     r0 = torch.maximum(base, fl * L[:, None]) if fl > 0 else base.clamp_min(0.0)
     K = fb.shape[1]
     if K > 1:
@@ -346,10 +347,16 @@ def _band(problem: Problem, sol: Solution, idx: Tensor) -> Tensor:
 def _inverse(problem: Problem, sol: Solution, idx: Tensor) -> tuple[Any, Tensor]:
     """The inverse operator and band of problems ``idx``, which share one factor (or carry their own bands)."""
     own = sol.band is not None
-    Hb = _band(problem, sol, idx if own else idx[:1])
-    if Hb.shape[-4] * Hb.shape[-1] <= DENSE_MAX and not own and problem.modes and not Hb.requires_grad:
+    T, n = sol.X.shape[-2:]
+    if T * n <= DENSE_MAX and not own and problem.modes and not sol.plan.H.requires_grad:
         key = (sol.cons.key, "inverse", int(sol.flat[idx[0]]))
-        return problem.cache.get(problem.state, problem.config, key, lambda: _operator(Hb)), Hb
+
+        def build() -> tuple[Any, Tensor]:
+            Hb = _band(problem, sol, idx[:1])
+            return _operator(Hb), Hb
+
+        return problem.cache.get(problem.state, problem.config, key, build)
+    Hb = _band(problem, sol, idx if own else idx[:1])
     return _operator(Hb), Hb
 
 
