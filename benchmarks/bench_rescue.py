@@ -198,10 +198,9 @@ def run_scene() -> dict[str, Any] | None:
         pts = np.concatenate([np.asarray(d).reshape(-1, 2) for d in list(data.successful) + list(data.failed)])
         lo, hi = pts.min(0), pts.max(0)
         c, h = (lo + hi) / 2, 1.5 * (hi - lo) / 2
-        cons = {int(k): np.asarray(v, dtype=np.float64) for k, v in data.constraints.items()}
         for failure in ("clearance", "weight"):
             model = TLFSD(failure=failure).fit(None, list(data.failed))
-            X = _numpy(model.reproduce(cons))
+            X = _numpy(model.reproduce(data.constraints_at(model.n_points)))  # the data's indices, by phase
             excess = float((np.abs(X - c) / h).max())
             out[f"{name}/{failure}"] = {"inside": excess <= 1.0, "max_over_half_width": excess,
                                         "x_range": [float(X[:, 0].min()), float(X[:, 0].max())],
@@ -232,7 +231,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     torch.set_num_threads(args.threads)
     parts = [x.strip() for x in args.parts.split(",") if x.strip()]
     path = Path(args.out)
-    result: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+    result: dict[str, Any] = {}
     if "rescue" in parts:
         tasks = make_rescue_suite(args.n, seed=args.seed)
         rows = run_rescue(tasks, rescue_methods())
@@ -259,7 +258,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                   f"{r['max_over_half_width']:.2f}), y in [{r['y_range'][0]:.1f}, {r['y_range'][1]:.1f}]")
         result["scene"] = scene
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=1, default=float))
+    # read the other parts only now: several runs with different --parts may share the file
+    kept = json.loads(path.read_text()) if path.is_file() else {}
+    path.write_text(json.dumps({**kept, **result}, indent=1, default=float))
     print(f"wrote {path}")
     return result
 

@@ -15,7 +15,12 @@ rectangle per iteration):
   the chord from the failed mean and the failed demo, inside half the chord of the start-goal
   segment; each failure doubles that clearance, without a refit): clear at iteration 2 (20, 0
   points inside) at the data's 75 points; ``TLFSD()`` at its default 100 points, with the
-  constraints re-indexed to them (``d.constraints_at(100)``), also clears at iteration 2 (28, 0);
+  constraints re-indexed to them (``d.constraints_at(100)``), also clears at iteration 2 (28, 0).
+  Both pass the demo to ``refine(..., failed=d.failed)``, which resamples it twice (to
+  ``n_points``, then again in ``fit``); fitted first (``TLFSD().fit(None, d.failed)``, then
+  ``refine``) the defaults are *not* clear within 3 iterations (34, 8, 4 points inside;
+  ``benchmarks/bench_rescue.py --parts paper``): the clearance is phase-matched, and this demo
+  crosses the box at a phase where the reproduction is elsewhere (README, status section);
 * the paper's settings where they carry over (:data:`PAPER_SETTINGS`: 8 GMM components, the demo
   indexed by time, not re-sampled by arc length, ``failure_strength=0.8``, and the paper's failed
   term alone, ``failure="weight"``): clear at iteration 2 (2, 0), as the paper's 3;
@@ -24,9 +29,9 @@ rectangle per iteration):
   clear within 5 iterations (11, 17, 20, 20, 20): each failed reproduction lies near the straight
   line and pulls the failed mean towards it, which weakens the repulsion.
 
-Run time: a little over a minute on one CPU thread (73 s measured), most of it the paper settings with the clearance
-(``failure_strength=0.8`` without successful demos pushes the quadratic's solution against the
-bound, and the clearance solves take many steps).
+Run time: a little over a minute on one CPU thread (73 s measured), most of it the paper
+settings with the clearance (``failure_strength=0.8`` without successful demos pushes the
+quadratic's solution against the bound, and the clearance solves take many steps).
 
     OMP_NUM_THREADS=1 .venv/bin/python examples/iterate_from_failure.py
 

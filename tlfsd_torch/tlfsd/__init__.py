@@ -36,6 +36,9 @@ hazard
 active_set
     The batched solver of the clearance problem (sequential convex / SQP steps, dual QPs on blocks
     of ``H^{-1}``), its certificate and the implicit step that keeps it differentiable.
+contact
+    The fast path for one repeller without a bound: a primal-dual active-set Newton method on the
+    contacts, certified by the same certificate (the general solver takes what it does not certify).
 clearance
     The interior-point reference the active-set solver is tested against (the issue-13 prototype).
 distribution

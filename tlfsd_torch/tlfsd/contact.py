@@ -110,8 +110,9 @@ def _newton(z: Tensor, mu: Tensor, x0: Tensor, m: Tensor, r: Tensor, S: Tensor, 
         C = (mu / dist * vf)[..., None, None] * (eye - u[..., :, None] * u[..., None, :])
         Cb = (C[:, :, :, None, :] * blk[..., None]).reshape(R, wn, wn)
         K = torch.cat([torch.cat([eye_wn - 0.5 * Sf @ Cb, -0.5 * SU], -1), torch.cat([Ub.mT, corner], -1)], -2)
-        # a singular K gives non-finite steps, caught below; converged problems take their (tiny) step too
-        delta = torch.linalg.solve_ex(K, -e)[0]
+        # converged problems stay put (a batch gives each problem what it gets alone); a singular K gives
+        # non-finite steps, caught below
+        delta = torch.where(ok[:, None], 0.0, torch.linalg.solve_ex(K, -e)[0])
         dz, dmu = delta[:, :wn].reshape(R, w, n), delta[:, wn:]
         move = torch.linalg.vector_norm(dz, dim=-1)
         scale = (0.5 * dist / move).clamp(max=1.0).amin(-1, keepdim=True)  # keep clear of the repellers

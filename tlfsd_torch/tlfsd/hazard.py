@@ -41,6 +41,12 @@ distance test). The clearance problem is not convex; its solution is certified a
 minimiser (KKT conditions and the second-order sufficient condition,
 :class:`~tlfsd_torch.tlfsd.active_set.ClearanceSolution`) of the basin ``x0`` lies in, and it is
 differentiable (one implicit Newton step, :func:`~tlfsd_torch.tlfsd.active_set.implicit_step`).
+Problems with the failed mean as the only repeller and no bound (models with successful demos and
+no floor: the default) are solved by contact Newton (:mod:`~tlfsd_torch.tlfsd.contact`, a few
+contacts, each a small dense Newton solve); what it does not certify (a saddle, a Newton solve
+that fails) and every other problem goes to the general solver
+(:func:`~tlfsd_torch.tlfsd.active_set.solve_clearance_qp`). Both return the same certified point
+where both certify (tests).
 """
 
 from __future__ import annotations
