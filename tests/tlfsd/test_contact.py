@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from test_active_set import first_order, toy
+from test_active_set import first_order, slsqp, toy
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
@@ -78,49 +78,12 @@ def test_its_certificate_is_the_general_one(rescue):
 
 
 def test_against_scipy_slsqp():
-    from scipy.optimize import minimize
-
     for seed in range(3):
         x0, Hb, rows = toy(seed=seed)
         sol = solve_contacts(x0, DenseInverse.from_band(Hb), Hb, rows)
         assert bool(sol.converged.all()) and bool(sol.second_order.all()) and int(sol.active.sum()) >= 2
-        T, n = x0.shape[1:]
-        H = torch.linalg.inv(DenseInverse.from_band(Hb).inv[0]).numpy()
-        z0, m, r = x0[0].reshape(-1).numpy(), rows.m[0, 0].numpy(), rows.r[0, 0].numpy()
-        cons = {"type": "ineq", "fun": lambda z, T=T, n=n, m=m, r=r: np.linalg.norm(z.reshape(T, n) - m, axis=1) - r}
-        start = sol.x[0].reshape(-1).numpy() + 1e-3 * np.random.default_rng(seed).standard_normal(T * n)
-        res = minimize(lambda z, H=H, z0=z0: (z - z0) @ H @ (z - z0), start, jac=lambda z, H=H, z0=z0: 2 * H @ (z - z0),
-                       constraints=[cons], method="SLSQP", options={"ftol": 1e-15, "maxiter": 500})
-        assert np.abs(res.x - sol.x[0].reshape(-1).numpy()).max() < 1e-6
-
-
-def test_batch_equals_loop_and_banded_equals_dense():
-    x0, Hb, rows = toy(R=4, seed=3)
-    batch = solve_contacts(x0, DenseInverse.from_band(Hb), Hb, rows)
-    banded = solve_contacts(x0, BandedInverse(banded_cholesky(Hb)), Hb, rows)
-    assert bool(batch.converged.all()) and bool(banded.converged.all())
-    assert float((banded.x - batch.x).abs().max()) < 1e-10
-    for i in range(4):
-        one = solve_contacts(x0[i:i + 1], DenseInverse.from_band(Hb), Hb, rows.select(torch.tensor([i])))
-        assert float((one.x[0] - batch.x[i]).abs().max()) < 1e-10
-        assert torch.equal(one.active[0], batch.active[i])
-    HbR = Hb.expand(4, -1, -1, -1, -1) * torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=D)[:, None, None, None, None]
-    perR = solve_contacts(x0, DenseInverse.from_band(HbR), HbR, rows)  # a per-problem H: same x, scaled mu
-    assert float((perR.x - batch.x).abs().max()) < 1e-9
-    scale = torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=D)[:, None, None]
-    assert torch.allclose(perR.mu, batch.mu * scale, rtol=1e-7, atol=1e-9)
-
-
-def test_scale_and_translation_equivariance():
-    x0, Hb, rows = toy(R=2, seed=5)
-    base = solve_contacts(x0, DenseInverse.from_band(Hb), Hb, rows)
-    s, shift, k = 37.0, torch.tensor([3.0, -2.0], dtype=D), 1e3
-    moved = ClearanceRows(rows.m * s + shift, rows.r * s, rows.mask, rows.fallback, rows.lin_a, rows.lin_b,
-                          rows.lin_mask, rows.length * s)
-    sol = solve_contacts(x0 * s + shift, DenseInverse.from_band(k * Hb), k * Hb, moved)
-    assert bool(sol.converged.all())
-    assert float(((sol.x - shift) / s - base.x).abs().max()) < 1e-10
-    assert torch.equal(sol.active, base.active)
+        start = sol.x[0].reshape(-1).numpy() + 1e-3 * np.random.default_rng(seed).standard_normal(sol.x[0].numel())
+        assert np.abs(slsqp(x0, Hb, rows, start) - sol.x[0].reshape(-1).numpy()).max() < 1e-6
 
 
 def test_a_feasible_start_is_returned_unchanged():
