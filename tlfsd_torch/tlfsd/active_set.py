@@ -55,7 +55,8 @@ from ..errors import InputError
 from ..solver import BandedCholesky, band_to_dense
 
 __all__ = ["ClearanceRows", "ClearanceSolution", "DenseInverse", "BandedInverse", "solve_clearance_qp",
-           "implicit_step", "certificate", "kkt_matrix", "working_set", "stationarity", "second_order_test"]
+           "implicit_step", "certificate", "kkt_matrix", "working_set", "take", "row_norm", "h_scale", "stationarity",
+           "second_order_test"]
 
 # memory bound of one batch chunk: problems * (working rows * n)^2 elements of the gathered blocks
 _CHUNK_ELEMENTS = 2**24
@@ -299,6 +300,12 @@ class _Geometry:
     clear: Tensor
 
 
+def row_norm(v: Tensor) -> Tensor:
+    """``|v|`` over the last (short) axis: a product of the squares with ones, several times faster than
+    ``Tensor.norm`` or a sum there (measured on ``(1000, 100, 3)``)."""
+    return ((v * v) @ v.new_ones(v.shape[-1])).sqrt()
+
+
 def _dot(a: Tensor, b: Tensor) -> Tensor:
     """``(a * b).sum(-1)`` (an einsum: several times faster over a short last axis)."""
     return torch.einsum("...i,...i->...", a, b)
@@ -341,8 +348,9 @@ def _push_out(x: Tensor, rows: ClearanceRows, rounds: int = 20) -> Tensor:
     return x
 
 
-def _working_set(sel: Tensor) -> tuple[Tensor, Tensor]:
-    """Indices ``(R, w)`` of the selected rows (padded with unselected ones) and their validity."""
+def working_set(sel: Tensor) -> tuple[Tensor, Tensor]:
+    """Indices ``(R, w)`` of the selected entries of ``sel (R, Q)`` (padded with unselected ones) and
+    their validity ``(R, w)`` bool; ``w >= 1``."""
     count = sel.sum(-1)
     w = max(int(count.max()), 1) if sel.numel() else 1
     order = torch.argsort((~sel).to(torch.int8), dim=-1, stable=True)[:, :w]
@@ -350,7 +358,7 @@ def _working_set(sel: Tensor) -> tuple[Tensor, Tensor]:
     return order, valid
 
 
-def _take(v: Tensor, idx: Tensor) -> Tensor:
+def take(v: Tensor, idx: Tensor) -> Tensor:
     """``v[r, idx[r, j]]`` for ``v (R, Q, ...)``."""
     return v[torch.arange(v.shape[0], device=v.device)[:, None], idx]
 
@@ -444,20 +452,20 @@ def _qp(x0: Tensor, xk: Tensor, inv: Inverse, rows: ClearanceRows, geo: _Geometr
     tol = 1e-12 * L
     ar = torch.arange(R, device=x0.device)[:, None]
     for _ in range(8):
-        idx, valid = _working_set(sel)
+        idx, valid = working_set(sel)
         t, w = idx % T, idx.shape[1]
-        aW = torch.where(valid[..., None], _take(geo.a, idx), 0.0)
-        z0, zk = _take(x0, t).reshape(R, w * n, 1), _take(xk, t).reshape(R, w * n, 1)
+        aW = torch.where(valid[..., None], take(geo.a, idx), 0.0)
+        z0, zk = take(x0, t).reshape(R, w * n, 1), take(xk, t).reshape(R, w * n, 1)
         E = None
         if curvature:
-            c = torch.where(valid & _take(geo.clear, idx), _take(mu, idx) / _take(geo.dist, idx), 0.0).clamp_min(0)
+            c = torch.where(valid & take(geo.clear, idx), take(mu, idx) / take(geo.dist, idx), 0.0).clamp_min(0)
             eye = torch.eye(n, dtype=aW.dtype, device=aW.device)
             E = (eye - aW[..., :, None] * aW[..., None, :]) * c.sqrt()[..., None, None]  # C = E E^T
         Z, zu, sqp, Eb = _reduced(inv.blocks(t).reshape(R, w * n, w * n), E, z0, zk)
         Ab = _blockdiag(aW[..., None])  # (R, w n, w)
         ZA = Z @ Ab
-        q = torch.where(valid, (Ab.mT @ zu)[..., 0] - _take(geo.b, idx), 0.0)
-        muW, IW, ok = _pdas(Ab.mT @ ZA, q, valid, _take(I, idx), tol, max_lcp)
+        q = torch.where(valid, (Ab.mT @ zu)[..., 0] - take(geo.b, idx), 0.0)
+        muW, IW, ok = _pdas(Ab.mT @ ZA, q, valid, take(I, idx), tol, max_lcp)
         F = Ab @ muW[..., None]
         if Eb is not None:
             F = F + Eb @ (Eb.mT @ (zu + ZA @ muW[..., None] - zk))
@@ -493,7 +501,7 @@ def _hmul(Hb: Tensor, v: Tensor) -> Tensor:
     return torch.einsum("tkiq,rtqk->rti" if B == 1 else "rtkiq,rtqk->rti", rowb[0] if B == 1 else rowb, win)
 
 
-def _h_scale(Hb: Tensor) -> Tensor:
+def h_scale(Hb: Tensor) -> Tensor:
     """Mean diagonal entry of ``H``, ``(B,)``: the scale of ``H`` in the residuals."""
     return torch.diagonal(Hb[:, :, 0], dim1=-2, dim2=-1).mean((-1, -2))
 
@@ -506,9 +514,8 @@ def stationarity(Hb: Tensor, x: Tensor, x0: Tensor, force: Tensor, length: Tenso
     """``(R,)`` ``max_t |2 (H (x - x0))_t - force_t| / (h l)`` (``h`` the mean diagonal of ``H``): the
     stationarity residual, with ``H`` applied from its band ``Hb (B, T, p+1, n, n)``; ``force (R, T, n)``
     the rows' ``sum_i mu_i a_i``."""
-    h = _h_scale(Hb).expand(x.shape[0])
-    d = 2.0 * _hmul(Hb, x - x0) - force
-    return ((d * d) @ d.new_ones(d.shape[-1])).sqrt().amax(-1) / (h * length)  # faster than a sum over n
+    h = h_scale(Hb).expand(x.shape[0])
+    return row_norm(2.0 * _hmul(Hb, x - x0) - force).amax(-1) / (h * length)
 
 
 def _residuals(x: Tensor, x0: Tensor, Hb: Tensor, rows: ClearanceRows, mu: Tensor,
@@ -517,7 +524,7 @@ def _residuals(x: Tensor, x0: Tensor, Hb: Tensor, rows: ClearanceRows, mu: Tenso
     ``geo``: the rows at ``x``, if at hand)."""
     R, T, n = x.shape
     geo = _geometry(x, rows) if geo is None else geo
-    h, L = _h_scale(Hb).expand(R), rows.length
+    h, L = h_scale(Hb).expand(R), rows.length
     mu = torch.where(geo.mask, mu, 0.0)
     force = torch.einsum("rkt,rktn->rtn", mu.reshape(R, -1, T), geo.a.reshape(R, -1, T, n))
     stat = stationarity(Hb, x, x0, force, L)
@@ -538,9 +545,9 @@ def _second_order(x: Tensor, inv: Inverse, rows: ClearanceRows, mu: Tensor, acti
     act = active & geo.mask
     if not bool(act.any()):
         return torch.ones(R, dtype=torch.bool, device=x.device)
-    idx, valid = _working_set(act)
-    a = torch.where(valid[..., None], _take(geo.a, idx), 0.0)
-    c = torch.where(valid & _take(geo.clear, idx), _take(mu, idx) / _take(geo.dist, idx), 0.0)
+    idx, valid = working_set(act)
+    a = torch.where(valid[..., None], take(geo.a, idx), 0.0)
+    c = torch.where(valid & take(geo.clear, idx), take(mu, idx) / take(geo.dist, idx), 0.0)
     return second_order_test(inv, idx % T, a, c, valid)
 
 
@@ -563,7 +570,7 @@ def second_order_test(inv: Inverse, t: Tensor, a: Tensor, c: Tensor, valid: Tens
     else:
         ar = torch.arange(R, device=a.device)[:, None].expand_as(t)
         tsel = a.new_zeros(R, inv.T).index_put_((ar, t), valid.to(a.dtype), accumulate=True) > 0
-        tidx, tval = _working_set(tsel)  # the active times, ascending
+        tidx, tval = working_set(tsel)  # the active times, ascending
         u = tidx.shape[1]
         pos = (tsel.long().cumsum(-1) - 1).clamp_min(0).gather(1, t)  # each row's place among them
         C = a.new_zeros(R, u, n, n).index_put_((ar, pos), c[..., None, None] * (eye - aa), accumulate=True)
@@ -853,12 +860,6 @@ def certificate(x: Tensor, x0: Tensor, inverse: Inverse, Hb: Tensor, rows: Clear
     return conv, r, _second_order(x, inverse, rows, mu, active)
 
 
-def working_set(sel: Tensor) -> tuple[Tensor, Tensor]:
-    """Indices ``(R, w)`` of the selected entries of ``sel (R, Q)`` (padded with unselected ones) and
-    their validity ``(R, w)`` bool; ``w >= 1``."""
-    return _working_set(sel)
-
-
 def _scatter_times(v: Tensor, t: Tensor, T: int) -> Tensor:
     """``sum_j e_{t_j} v_j``: ``v (R, w, n)`` at times ``t (R, w)`` -> ``(R, T, n)``."""
     R = v.shape[0]
@@ -885,17 +886,17 @@ def implicit_step(sol: ClearanceSolution, x0: Tensor, inverse: Inverse, rows: Cl
     mu = sol.mu.detach().reshape(R, -1)
     geo = _geometry(xs, rows)  # carries the rows' graphs
     act = sol.active.reshape(R, -1) & geo.mask
-    idx, valid = _working_set(act)
+    idx, valid = working_set(act)
     t, w = idx % T, idx.shape[1]
     e1 = xs - x0 - 0.5 * inverse.apply((torch.where(act, mu, 0.0)[..., None] * geo.a).reshape(R, -1, T, n).sum(1))
-    e2 = torch.where(valid, _take(geo.c, idx), 0.0)
+    e2 = torch.where(valid, take(geo.c, idx), 0.0)
     with torch.no_grad():
-        a = torch.where(valid[..., None], _take(geo.a, idx).detach(), 0.0)
-        c = torch.where(valid & _take(geo.clear, idx), _take(mu, idx) / _take(geo.dist.detach(), idx), 0.0)
+        a = torch.where(valid[..., None], take(geo.a, idx).detach(), 0.0)
+        c = torch.where(valid & take(geo.clear, idx), take(mu, idx) / take(geo.dist.detach(), idx), 0.0)
         C = c[..., None, None] * (torch.eye(n, dtype=xs.dtype, device=xs.device) - a[..., :, None] * a[..., None, :])
         inv_d = inverse.detach()
         K = kkt_matrix(inv_d.blocks(t), a, C, valid)
-    rhs = torch.cat([-_take(e1, t).reshape(R, w * n), -e2], -1)
+    rhs = torch.cat([-take(e1, t).reshape(R, w * n), -e2], -1)
     sol_ = torch.linalg.solve(K, rhs[..., None])[..., 0]
     dz, dmu = sol_[:, : w * n].reshape(R, w, n), sol_[:, w * n:]
     force = (C @ dz[..., None])[..., 0] + a * dmu[..., None]

@@ -42,8 +42,11 @@ from .active_set import (
     ClearanceRows,
     ClearanceSolution,
     Inverse,
-        second_order_test,
+    h_scale,
+    row_norm,
+    second_order_test,
     stationarity,
+    take,
     working_set,
 )
 
@@ -55,11 +58,6 @@ def applies(rows: ClearanceRows) -> bool:
     return rows.m.shape[1] == 1 and rows.lin_a.shape[1] == 0
 
 
-def _gather(v: Tensor, idx: Tensor) -> Tensor:
-    """``v[r, idx[r, j]]`` for ``v (R, T, ...)``."""
-    return v[torch.arange(v.shape[0], device=v.device)[:, None], idx]
-
-
 def _deepest(c: Tensor, viol: Tensor) -> Tensor:
     """``(R, T)`` bool: the deepest point of every run of violated times (local minima of ``c`` on ``viol``;
     the last of a flat minimum)."""
@@ -69,10 +67,9 @@ def _deepest(c: Tensor, viol: Tensor) -> Tensor:
 
 
 def _distance(x: Tensor, m: Tensor) -> tuple[Tensor, Tensor]:
-    """``(x - m, |x - m|)`` over the last (short) axis (a product with ones: a reduction over a short last
-    axis is several times slower)."""
+    """``(x - m, |x - m|)``."""
     d = x - m
-    return d, ((d * d) @ d.new_ones(d.shape[-1])).sqrt()
+    return d, row_norm(d)
 
 
 def _newton(z: Tensor, mu: Tensor, x0: Tensor, m: Tensor, r: Tensor, S: Tensor, valid: Tensor, L: Tensor,
@@ -176,14 +173,14 @@ def _joining(inv: Inverse, m: Tensor, r: Tensor, d: Tensor, dist: Tensor, join: 
     their multipliers' first guess ``2 (r - |x_t - m_t|) / (u^T S_tt u)``: what moves ``x_t`` onto the
     sphere along ``u`` if the contact were alone (``S_tt`` the inverse's diagonal block)."""
     idx, valid = working_set(join)
-    dj, distj = _gather(d, idx), _gather(dist, idx).clamp_min(1e-300)
-    rj = _gather(r, idx)
+    dj, distj = take(d, idx), take(dist, idx).clamp_min(1e-300)
+    rj = take(r, idx)
     u = dj / distj[..., None]
     R, k, n = u.shape
     Stt = torch.diagonal(inv.blocks(idx), dim1=1, dim2=3).permute(0, 3, 1, 2)  # (R, k, n, n)
     s = (u[..., None, :] @ Stt @ u[..., None])[..., 0, 0].clamp_min(1e-300)
     mu = torch.where(valid, 2.0 * (rj - distj).clamp_min(0) / s, 0.0)
-    return idx, valid, _gather(m, idx) + u * rj[..., None], mu
+    return idx, valid, take(m, idx) + u * rj[..., None], mu
 
 
 def solve_contacts(x0: Tensor, inverse: Inverse, Hb: Tensor, rows: ClearanceRows, *, tol: float = 1e-9,
@@ -221,7 +218,7 @@ def solve_contacts(x0: Tensor, inverse: Inverse, Hb: Tensor, rows: ClearanceRows
         c = dist - pb.r
         viol = pb.mask & (c < -tol * pb.L[:, None])
         ct = _Contacts(*_joining(pb.inv, pb.m, pb.r, d, dist, _deepest(c, viol)))
-        x, ct, c, ok, steps = _run(pb, ct, viol.any(-1), max_changes, newton_steps)
+        x, ct, c, ok, steps = _run(pb, ct, viol.any(-1), c, max_changes, newton_steps)
         conv, res, so = _certify(pb, x, ct, c)
         conv = conv & ok
         mu_t, active = ct.scatter(T)
@@ -235,12 +232,13 @@ class _Problems:
         self.x0, self.inv, self.Hb, self.tol = x0, inv, Hb, tol
         self.m, self.r, self.mask = rows.m[:, 0].detach(), rows.r[:, 0].detach(), rows.mask[:, 0]
         self.L = rows.length.detach()
-        self.h = torch.diagonal(Hb[:, :, 0], dim1=-2, dim2=-1).mean((-1, -2)).expand(x0.shape[0])
+        self.h = h_scale(Hb).expand(x0.shape[0])
 
 
-def _run(pb: _Problems, ct: _Contacts, live: Tensor, max_changes: int, newton_steps: int
+def _run(pb: _Problems, ct: _Contacts, live: Tensor, c: Tensor, max_changes: int, newton_steps: int
          ) -> tuple[Tensor, _Contacts, Tensor, Tensor, Tensor]:
-    """The active-set loop (module docstring) from contacts ``ct`` on the ``live`` problems.
+    """The active-set loop (module docstring) from contacts ``ct`` on the ``live`` problems (``c (R, T)``
+    the rows' values at ``x0``).
 
     Returns ``(x, contacts, c, ok, steps)``: ``c (R, T)`` the rows' values at ``x``, ``ok (R,)`` every
     Newton solve converged and the contact set settled.
@@ -250,13 +248,12 @@ def _run(pb: _Problems, ct: _Contacts, live: Tensor, max_changes: int, newton_st
     x = x0
     failed = torch.zeros_like(live)
     steps = torch.zeros(R, dtype=torch.long, device=x0.device)
-    c = None
     for _ in range(max_changes):
         if not bool(live.any()):
             break
         idx, valid = ct.idx, ct.valid
-        mA, rA = _gather(m, idx), _gather(r, idx)
-        z, mu, ok = _newton(ct.z, ct.mu, _gather(x0, idx), mA, rA, inv.blocks(idx), valid, L, tol, newton_steps)
+        mA, rA = take(m, idx), take(r, idx)
+        z, mu, ok = _newton(ct.z, ct.mu, take(x0, idx), mA, rA, inv.blocks(idx), valid, L, tol, newton_steps)
         ct.z, ct.mu = torch.where(live[:, None, None], z, ct.z), torch.where(live[:, None], mu, ct.mu)
         dA, distA = _distance(ct.z, mA)
         f = torch.where(valid, ct.mu / distA.clamp_min(1e-300), 0.0)[..., None] * dA
@@ -275,8 +272,6 @@ def _run(pb: _Problems, ct: _Contacts, live: Tensor, max_changes: int, newton_st
         if bool(join.any()):
             ct.join(*_joining(inv, m, r, d, dist, join))
         live = live & (has_neg | viol.any(-1))
-    if c is None:
-        c = _distance(x, m)[1] - r
     return x, ct, c, ~failed & ~live, steps
 
 
@@ -286,7 +281,7 @@ def _certify(pb: _Problems, x: Tensor, ct: _Contacts, c: Tensor) -> tuple[Tensor
     the rows' values at ``x``."""
     idx, valid = ct.idx, ct.valid
     L, h = pb.L, pb.h
-    dA, distA = _distance(_gather(x, idx), _gather(pb.m, idx))
+    dA, distA = _distance(take(x, idx), take(pb.m, idx))
     distA = distA.clamp_min(1e-300)
     a = dA / distA[..., None] * valid[..., None]
     mu = torch.where(valid, ct.mu, 0.0)
@@ -295,7 +290,7 @@ def _certify(pb: _Problems, x: Tensor, ct: _Contacts, c: Tensor) -> tuple[Tensor
     force = x.new_zeros(R, T, n).index_put((ar, idx), mu[..., None] * a, accumulate=True)
     stat = stationarity(pb.Hb, x, pb.x0, force, L)
     feas = (-torch.where(pb.mask, c, torch.inf).amin(-1)).clamp_min(0) / L
-    comp = (mu * torch.where(valid, _gather(c, idx), 0.0)).abs().amax(-1) / (h * L * L)
+    comp = (mu * torch.where(valid, take(c, idx), 0.0)).abs().amax(-1) / (h * L * L)
     dual = (-mu.amin(-1)).clamp_min(0) / (h * L)
     r = (stat, feas, comp, dual)
     conv = (torch.stack(r) <= pb.tol).all(0)  # False where not finite

@@ -61,7 +61,15 @@ from torch import Tensor
 from ..constraints import Constraints
 from ..objective import Stencil, quadratic_band
 from ..solver import banded_cholesky
-from .active_set import BandedInverse, ClearanceRows, ClearanceSolution, DenseInverse, implicit_step, solve_clearance_qp
+from .active_set import (
+    BandedInverse,
+    ClearanceRows,
+    ClearanceSolution,
+    DenseInverse,
+    implicit_step,
+    row_norm,
+    solve_clearance_qp,
+)
 from .budget import affine
 from .contact import applies, solve_contacts
 from .plan import treatment_of
@@ -189,13 +197,13 @@ def _slack(problem: Problem, sol: Solution, ref: Tensor, mf: Tensor) -> Tensor:
     k = math.sqrt(t2 if math.isfinite(t2) and t2 > 0 else 1.0)
     cov = torch.stack([e.cov for e in problem.modes])[sol.mode].detach()  # (R, T, n, n)
     u = ref - mf
-    u = u / _norm(u)[..., None].clamp_min(1e-300)
+    u = u / row_norm(u)[..., None].clamp_min(1e-300)
     slack = k * torch.einsum("uti,utij,utj->ut", u, cov, u).clamp_min(0).sqrt()
     plan = sol.plan
     if plan.basis0 is not None and sol.cons.index.numel():
         cv = ref[:, sol.cons.index].reshape(ref.shape[0], -1)
         own = affine(plan.basis0.detach(), plan.basisK.detach(), sol.mode, sol.grid, cv)
-        slack = slack + _norm(own - ref)
+        slack = slack + row_norm(own - ref)
     return slack
 
 
@@ -228,12 +236,10 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     ramp = problem.cache.get(problem.state, cfg, (cons.key, "ramp"),
                              lambda: clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X.detach()))
     r0 = torch.maximum(base, fl * L[:, None]) if fl > 0 else base.clamp_min(0.0)
-    K = fb.shape[1]
-    if K > 1:
-        r = torch.cat([r0[:, None], (fl * L)[:, None, None].expand(R, K - 1, T)], 1) * ramp
-        m = torch.cat([mf.expand(R, 1, T, n), problem.state.failed.detach()[None].expand(R, -1, T, n)], 1)
-    else:
-        r, m = (r0 * ramp)[:, None], mf.expand(R, 1, T, n)
+    m = _repellers(problem, R, fl > 0)
+    K = m.shape[1]
+    r = r0[:, None] if K == 1 else torch.cat([r0[:, None], (fl * L)[:, None, None].expand(R, K - 1, T)], 1)
+    r = r * ramp
     free = torch.ones(T, dtype=torch.bool, device=sol.X.device)
     free[cons.index] = False
     mask = (r > 0) & free
@@ -263,7 +269,7 @@ def _mode_rows(problem: Problem, sol: Solution, demos: bool) -> tuple[Tensor, Te
                       eta=sol.eta[j], eta_critical=sol.eta_critical[j])
         r1 = ref[j]
         mf = problem.failed.mean.detach().expand_as(r1)
-        base = problem.config.clearance * _norm(r1 - mf) - _slack(problem, one, r1, mf)
+        base = problem.config.clearance * row_norm(r1 - mf) - _slack(problem, one, r1, mf)
         return base, _push_directions(problem, r1, demos)
 
     if sol.band is None:
@@ -275,16 +281,21 @@ def _mode_rows(problem: Problem, sol: Solution, demos: bool) -> tuple[Tensor, Te
     return base[inverse], fb[inverse], ref
 
 
+def _repellers(problem: Problem, R: int, demos: bool) -> Tensor:
+    """``(R, K, T, n)``: the failed mean, then (``demos``) every failed demonstration; expanded views."""
+    mf = problem.failed.mean.detach()
+    T, n = mf.shape[-2:]
+    m = mf.expand(R, 1, T, n)
+    if demos:
+        m = torch.cat([m, problem.state.failed.detach()[None].expand(R, -1, T, n)], 1)
+    return m
+
+
 def _push_directions(problem: Problem, ref: Tensor, demos: bool) -> Tensor:
     """``(R, K, T, n)`` unit directions from each repeller to the reference (to push a point that sits
     exactly on a repeller), ``e_0`` where the two coincide."""
-    R, T, n = ref.shape
-    mf = problem.failed.mean.detach().expand(R, T, n)
-    m = mf[:, None]
-    if demos:
-        m = torch.cat([m, problem.state.failed.detach()[None].expand(R, -1, T, n)], 1)
-    fb = ref[:, None] - m
-    fb_n = _norm(fb)[..., None]
+    fb = ref[:, None] - _repellers(problem, ref.shape[0], demos)
+    fb_n = row_norm(fb)[..., None]
     extent = (ref.amax(1) - ref.amin(1)).norm(dim=-1).clamp_min(1e-300)
     e0 = torch.zeros_like(fb)
     e0[..., 0] = 1.0
@@ -322,22 +333,11 @@ def default_floor(config: Any, has_successful: bool) -> float:
     return 0.0 if has_successful else 0.1
 
 
-def _norm(v: Tensor) -> Tensor:
-    """``|v|`` over the last (short) axis: a product of the squares with ones, several times faster than
-    ``Tensor.norm`` or a sum there (measured on ``(1000, 100, 3)``)."""
-    return ((v * v) @ v.new_ones(v.shape[-1])).sqrt()
-
-
 def violation(rows: ClearanceRows, X: Tensor) -> Tensor:
     """``(R,)`` the largest violation of a clearance or bound row at ``X (R, T, n)``, relative to the chord."""
-    d = _norm(X.detach().contiguous()[:, None] - rows.m)
+    d = row_norm(X.detach().contiguous()[:, None] - rows.m)
     v = torch.where(rows.mask, rows.r - d, torch.full_like(d, -math.inf)).flatten(1).amax(-1)
     return torch.maximum(v / rows.length, _bound_violation(rows, X))
-
-
-def _select_rows(rows: ClearanceRows, idx: Tensor) -> ClearanceRows:
-    return ClearanceRows(*(getattr(rows, f)[idx] for f in ("m", "r", "mask", "fallback", "lin_a", "lin_b",
-                                                            "lin_mask", "length")))
 
 
 def _band(problem: Problem, sol: Solution, idx: Tensor) -> Tensor:
@@ -450,7 +450,7 @@ def clear(problem: Problem, sol: Solution) -> tuple[Solution, Cleared | None]:
     R = sol.X.shape[0]
     for idx in _groups(problem, sol, solved.nonzero()[:, 0]):
         every = idx.numel() == R  # (all problems: no copies)
-        sub = rows if every else _select_rows(rows, idx)
+        sub = rows if every else rows.select(idx)
         xi = sol.X if every else sol.X[idx]
         bent = _failed_only_base(problem, sol, idx)
         if bent is None:
@@ -492,7 +492,7 @@ def clearance_info(cleared: Cleared | None, X: Tensor, batched: bool) -> dict[st
         return None
     rows = cleared.rows
     R = X.shape[0]
-    d = _norm(X.detach().contiguous()[:, None] - rows.m)
+    d = row_norm(X.detach().contiguous()[:, None] - rows.m)
     margin = torch.where(rows.mask, d - rows.r, torch.full_like(d, math.inf)).flatten(1).amin(-1) / rows.length
     mu = X.new_zeros(R, rows.m.shape[1] + rows.lin_a.shape[1], X.shape[1])
     cert = ~cleared.solved  # unsolved problems met every row (that is why they were not solved)
