@@ -20,10 +20,15 @@ start-goal segment, dashed blue) and the constraints (black dots); the legend gi
 reproduction's path length (relative to the chord) and its number of turns sharper than 90 degrees.
 Writes ``OUT/failed_only.png`` and prints, per case and method, the iterations to success.
 
-Measured (this script): on the generated layout the defaults clear at iteration 1 (length 1.37
-chords), ``failure="weight"`` not within 3; on the paper data (75 points) the defaults clear at
-iteration 2 (1.83 chords, no turn sharper than 90 degrees), ``failure="weight"`` not within 3.
-About 3 s on one CPU thread.
+The refined model's crossing balls (where a failed reproduction met the failed demo,
+``model.crossings_``) are drawn as dashed purple circles at the radius kept.
+
+Measured (this script, session 6): on the generated layout the defaults clear at iteration 1
+(length 1.37 chords), ``failure="weight"`` not within 3; on the paper data (``TLFSD()`` at its
+default 100 points, the data's constraints by phase) the defaults clear at iteration 2 (1.95
+chords, no turn sharper than 90 degrees: the first reproduction crosses the failed demo inside
+the box, the second keeps clear of that crossing), ``failure="weight"`` not within 3. About 3 s
+on one CPU thread.
 
     OMP_NUM_THREADS=1 .venv/bin/python examples/failed_only.py [--out OUT] [--seed SEED] [--data DIR]
 """
@@ -40,7 +45,7 @@ import numpy as np
 from tlfsd_torch import TLFSD
 from tlfsd_torch.geometry import Box
 from tlfsd_torch.paper_data import find_data_dir, load_paper_data
-from tlfsd_torch.plotting import draw_box_2d
+from tlfsd_torch.plotting import draw_box_2d, draw_crossings_2d
 from tlfsd_torch.testing.rescue import make_failed_only_layout
 
 LAYOUT_SEED = 1725727888  # a 2-D layout of make_failed_only_suite(16, seed=0, dims=(2,)) that needs 3 iterations
@@ -76,8 +81,9 @@ def paper_case(data_dir: str | None) -> dict | None:
     def label(X) -> bool:  # as examples/iterate_from_failure.py: no point inside the grown rectangle
         return not bool(grown.contains(_np(X)).any())
 
-    return {"name": "paper data iterate_from_failure_2d", "failed": list(d.failed), "constraints": d.constraints,
-            "obstacle": _box(d.meta, grow=False), "label_box": grown, "label": label, "n_points": 75}
+    cons = d.constraints_at(TLFSD().n_points)  # the data's indices (its own 75 points) at the default's phases
+    return {"name": "paper data iterate_from_failure_2d", "failed": list(d.failed), "constraints": cons,
+            "obstacle": _box(d.meta, grow=False), "label_box": grown, "label": label, "n_points": None}
 
 
 def run_case(case: dict, kw: dict) -> tuple:
@@ -130,6 +136,7 @@ def draw_case(ax, case: dict, hist, method: str, secs: float) -> None:
                     color=color, fontweight="bold", zorder=6)
     P = np.stack(list(cons.values()))
     ax.plot(P[:, 0], P[:, 1], "ko", ms=6, zorder=7, label="constraints")
+    draw_crossings_2d(ax, hist.model, cons)
     # equal aspect, the capsule in view
     lo = np.minimum(a, b) - 0.5 * chord
     hi = np.maximum(a, b) + 0.5 * chord

@@ -5,28 +5,27 @@ end, labels the reproduction automatically (failed when any point lies in the ob
 grown by its ``success_margin``; the obstacle is never shown to the model) and repeats
 (``model.refine``): with the paper's failed term it adds the failed reproduction to the failed
 set and refits; with the clearance it doubles the clearance from the failed demo. Writes
-``out/iterate_from_failure.png``: the library defaults (left) and the paper's settings with the
-paper's failed term (right).
+``out/iterate_from_failure.png``: the library defaults (left, with the crossing ball the refined
+model keeps clear of) and the paper's settings with the paper's failed term (right).
 
 Measured (``python examples/iterate_from_failure.py``; points of the reproduction inside the grown
 rectangle per iteration):
 
-* library defaults (``failure="auto"``, the clearance: the failed-only reproduction keeps 0.1 of
-  the chord from the failed mean and the failed demo, inside half the chord of the start-goal
-  segment; each failure doubles that clearance, without a refit): clear at iteration 2 (20, 0
-  points inside) at the data's 75 points; ``TLFSD()`` at its default 100 points, with the
-  constraints re-indexed to them (``d.constraints_at(100)``), also clears at iteration 2 (28, 0).
-  Both pass the demo to ``refine(..., failed=d.failed)``, which resamples it twice (to
-  ``n_points``, then again in ``fit``); fitted first (``TLFSD().fit(None, d.failed)``, then
-  ``refine``) the defaults are *not* clear within 3 iterations (34, 8, 4 points inside;
-  ``benchmarks/bench_rescue.py --parts paper``): the clearance is phase-matched, and this demo
-  crosses the box at a phase where the reproduction is elsewhere (README, status section);
+* library defaults (``TLFSD()``, 100 points, ``failure="auto"``, the clearance: the failed-only
+  reproduction keeps 0.1 of the chord from the failed mean and the failed demo at the same phase,
+  inside half the chord of the start-goal segment; each failure doubles that clearance, without a
+  refit, and keeps clear at every phase of where the failed reproduction met the failed demo, the
+  *crossing balls*): clear at iteration 2 (34, 0 points inside), the same fitted first
+  (``TLFSD().fit(None, d.failed).refine(...)``, ``benchmarks/bench_rescue.py --parts paper``); at
+  the data's 75 points also at iteration 2 (24, 0). The first reproduction crosses the failed demo
+  inside the box, at a phase where the demo is elsewhere; the crossing ball (dashed circle in the
+  figure) is what the second one avoids;
 * the paper's settings where they carry over (:data:`PAPER_SETTINGS`: 8 GMM components, the demo
   indexed by time, not re-sampled by arc length, ``failure_strength=0.8``, and the paper's failed
   term alone, ``failure="weight"``): clear at iteration 2 (2, 0), as the paper's 3;
 * the paper's settings with the clearance (``failure="auto"``): clear at iteration 4 (3, 5, 5, 0);
 * ``failure="weight"`` with the library's other defaults (BIC, arc length, budgeted weight): not
-  clear within 5 iterations (11, 17, 20, 20, 20): each failed reproduction lies near the straight
+  clear within 5 iterations (13, 16, 19, 20, 20; 75 points): each failed reproduction lies near the straight
   line and pulls the failed mean towards it, which weakens the repulsion.
 
 Run time: a little over a minute on one CPU thread (73 s measured), most of it the paper
@@ -69,7 +68,8 @@ def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = T
     ``settings`` defaults to :data:`PAPER_SETTINGS`; the constraints are the data's, re-indexed to
     ``n_points`` (``d.constraints_at(n_points)``). Returns ``(history, data, box)``.
     """
-    settings = PAPER_SETTINGS if settings is None else settings
+    settings = dict(PAPER_SETTINGS if settings is None else settings)
+    n_points = settings.pop("n_points", n_points)
     d = load_paper_data("iterate_from_failure_2d")
     box = obstacle_box(d.meta)
     cons = d.constraints_at(n_points)
@@ -92,7 +92,8 @@ def run(settings: dict | None = None, max_iterations: int = 5, verbose: bool = T
 
 
 RUNS = {  # printed in this order; the first and the last are drawn
-    "library defaults": {},
+    "library defaults": {"n_points": TLFSD().n_points},
+    "library defaults at the data's 75 points": {},
     'failure="weight", other defaults': {"failure": "weight"},
     "paper settings, default clearance": {**PAPER_SETTINGS, "failure": "auto"},
     'paper settings, failure="weight"': {**PAPER_SETTINGS, "failure": "weight"},
@@ -108,7 +109,7 @@ def main() -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tlfsd_torch.plotting import draw_box_2d
+    from tlfsd_torch.plotting import draw_box_2d, draw_crossings_2d
 
     hists = {}
     for name, settings in RUNS.items():
@@ -126,6 +127,8 @@ def main() -> int:
         for X in d.failed:
             ax.plot(X[:, 0], X[:, 1], color="red", lw=2.5, label="failed demo")
         hist.plot(ax, demos=False)
+        if draw_crossings_2d(ax, hist.model, hist.constraints):
+            ax.legend(loc="best", fontsize=8)
         ax.set_title(f"{name}: {'success' if hist.succeeded else 'no success'} "
                      f"after {hist.n_iterations} iteration(s)", fontsize=10)
     out = Path(__file__).resolve().parents[1] / "out"

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_model_2d", "draw_box_2d"]
+__all__ = ["plot_model_2d", "draw_box_2d", "draw_crossings_2d"]
 
 _COLORS = ["#1f4e9c", "#d17a00", "#7b2d8b", "#008b8b", "#444444"]
 
@@ -33,6 +33,30 @@ def draw_box_2d(ax, box, label: str = "obstacle (hidden)", **kw) -> None:
         # order the corners around the centre for the polygon
         ang = np.arctan2(c[:, 1] - box.center[1], c[:, 0] - box.center[0])
         ax.add_patch(Polygon(c[np.argsort(ang)], closed=True, **style))
+
+
+def draw_crossings_2d(ax, model: Any, constraints: Mapping[int, Any], **kw) -> int:
+    """Draw the crossing balls a refined model keeps clear of (``model.crossings_``), at the radius kept.
+
+    The radius is the ball's own plus ``clearance_floor`` times the chord (first to last constraint);
+    balls that hold the start or the goal (left out by the clearance) are not drawn. Dashed purple
+    circles by default (``kw`` overrides the style). Returns the number drawn.
+    """
+    from matplotlib.patches import Circle
+
+    balls = model.crossings_
+    if balls is None or not model.config.clearing or len(constraints) < 2:
+        return 0
+    ends = [_np(constraints[min(constraints)]).reshape(-1), _np(constraints[max(constraints)]).reshape(-1)]
+    L = float(np.linalg.norm(ends[1] - ends[0]))
+    floor = model.config.clearance_floor or 0.0
+    kept = [b for b in _np(balls) if all(np.linalg.norm(e - b[:-1]) > 1.2 * (b[-1] + floor * L) for e in ends)]
+    style = dict(fill=False, ls="--", color="tab:purple", lw=1.3, zorder=5)
+    style.update(kw)
+    for i, b in enumerate(kept):
+        ax.add_patch(Circle(b[:2], b[-1] + floor * L, label="crossing ball (kept clear)" if i == 0 else None,
+                            **style))
+    return len(kept)
 
 
 def _band(ax, mean: np.ndarray, cov: np.ndarray, color: str, label: str, nsig: float = 1.0) -> None:

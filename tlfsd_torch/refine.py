@@ -17,13 +17,12 @@ import torch
 from torch import Tensor
 
 from .errors import ConstraintError, InputError
-from .preprocess import as_demo_set
 from .tlfsd.hazard import default_floor
 
 if TYPE_CHECKING:
     from .model import TLFSD
 
-__all__ = ["RefinementStep", "RefinementHistory", "refine", "console_labeller"]
+__all__ = ["RefinementStep", "RefinementHistory", "refine", "crossing_balls", "console_labeller"]
 
 Labeller = Callable[[Tensor], bool]
 
@@ -138,10 +137,12 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     ``clearance_floor`` grows by :data:`FLOOR_GROWTH` (at least :data:`FIRST_FLOOR` of the
     chord), so the next reproduction keeps that clearance from the failed mean and from every
     failed demo (:mod:`tlfsd_torch.tlfsd.hazard`); where it does not fit inside the bound it is
-    bisected towards the last one (and the last one kept if none fits). The final model keeps the
-    floor it used last, so it reproduces the last candidate. (Appending a failed reproduction to
-    the failed set would move the failed mean, and a clearance at the same phase from a
-    reproduction next to the new one bends it into loops; measured 20x slower.)
+    bisected towards the last one (and the last one kept if none is certified or feasible). And
+    where a failed candidate came within that floor of a failed demo, at any phase, both could
+    have met the hazard there: those places become crossing balls (:func:`crossing_balls`,
+    :meth:`TLFSD.set_crossings`) that every later reproduction keeps clear of at every time. The
+    final model keeps the floor and the balls it used last, so it reproduces the last candidate.
+    (Appending failed reproductions to the failed set instead bends the path into loops.)
 
     Parameters
     ----------
@@ -168,16 +169,14 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     if successful is None and failed is None:
         model.check_fitted()
         S, F = model.successful_, model.failed_
-    else:
-        kw = dict(n_points=model.n_points, resampler=model.resample, dtype=model.dtype, device=model.device)
-        S = as_demo_set(successful, name="successful", **kw)
-        F = as_demo_set(failed, name="failed", n_dims=S.shape[-1] if S.shape[0] else None, **kw)
-        model.fit(successful=S if S.shape[0] else None, failed=F if F.shape[0] else None)
+    else:  # fit the raw demos once (resampling the resampled ones again would move them)
+        model.fit(successful=successful, failed=failed)
         S, F = model.successful_, model.failed_
     cons = dict(constraints or {})
     hist = RefinementHistory(model=model, constraints=cons)
     hist.initial_demos = [(x.detach().cpu().numpy(), True) for x in S] + [(x.detach().cpu().numpy(), False) for x in F]
     floor: tuple[float, float] | None = None  # (the floor used, the next one to try)
+    given, proved = model.crossings_, []  # the model's own crossing balls; the failed candidates so far
     for it in range(1, max_iterations + 1):
         X = _reproduce(model, cons, floor)
         if X.ndim != 2:
@@ -192,14 +191,72 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
             break
         if it == max_iterations:
             break
-        if model.config.clearing and F.shape[0]:  # every candidate failed: the deviation was too small, grow it
-            used = default_floor(model.config, S.shape[0] > 0)
-            floor = (used, max(FLOOR_GROWTH * used, FIRST_FLOOR))
+        if model.config.clearing and F.shape[0]:  # every candidate failed: learn from it, no refit
+            proved.append(torch.stack(cands))
+            floor = _learn(model, S.shape[0] > 0, F, proved, given)
             continue
         bad = [c for c, lab in zip(cands, labels, strict=True) if not lab]
         F = torch.cat([F, torch.stack(bad)])
         model.fit(successful=S if S.shape[0] else None, failed=F if F.shape[0] else None)
     return hist
+
+
+def _learn(model: TLFSD, has_successful: bool, F: Tensor, proved: list[Tensor], given: Tensor | None
+           ) -> tuple[float, float]:
+    """What the failed candidates ``proved`` (every iteration's, ``(C, T, n)`` each) teach a clearing model:
+    the crossing balls (:func:`crossing_balls`, clustered again with the earlier ones: no duplicates; after
+    the model's own ``given``) and the floor to try next, ``(used, next)``."""
+    used = default_floor(model.config, has_successful)
+    X = proved[-1][0]
+    new = crossing_balls(F, torch.cat(proved), max(used, FIRST_FLOOR) * float((X[-1] - X[0]).norm()))
+    if new.shape[0]:
+        model.set_crossings(new if given is None else torch.cat([given, new]))
+    return used, max(FLOOR_GROWTH * used, FIRST_FLOOR)
+
+
+def crossing_balls(failed: Tensor, trajectories: Tensor, reach: float) -> Tensor:
+    """Balls round where failed trajectories met failed demonstrations: what a failed reproduction proves.
+
+    A failed reproduction and a failed demo both met the hazard; where they come within ``reach``
+    of each other (at any phases) is where both could have met it. Those points of both, clustered
+    by single linkage at ``reach`` (:func:`scipy.sparse.csgraph.connected_components`), give one ball
+    per cluster: centre its mean, radius its farthest point's distance from the mean.
+
+    Parameters
+    ----------
+    failed : Tensor
+        ``(N, T, n)`` failed demonstrations.
+    trajectories : Tensor
+        ``(C, T, n)`` failed reproductions (or ``(T, n)``).
+    reach : float
+        Data units, ``> 0``.
+
+    Returns
+    -------
+    Tensor
+        ``(P, n + 1)``: centres, then radii (data units); ``P = 0`` where they never meet.
+    """
+    import numpy as np
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = failed.shape[-1]
+    Fp, Xp = failed.detach().reshape(-1, n), trajectories.detach().reshape(-1, n)
+    if not reach > 0:
+        raise InputError(f"reach must be > 0, got {reach}")
+    D = torch.cdist(Fp, Xp)
+    P = torch.cat([Fp[D.amin(1) <= reach], Xp[D.amin(0) <= reach]])
+    if P.shape[0] == 0:
+        return P.new_zeros(0, n + 1)
+    near = (torch.cdist(P, P) <= reach).cpu().numpy()
+    k, lab = connected_components(csr_matrix(near), directed=False)
+    lab = torch.as_tensor(lab.astype(np.int64), device=P.device)
+    out = []
+    for j in range(k):
+        pts = P[lab == j]
+        c = pts.mean(0)
+        out.append(torch.cat([c, (pts - c).norm(dim=-1).amax()[None]]))
+    return torch.stack(out)
 
 
 def _check_arguments(max_iterations: Any, n_candidates: Any, label: Any) -> None:
@@ -219,8 +276,8 @@ def _reproduce(model: TLFSD, cons: dict, floor: tuple[float, float] | None) -> T
     """The reproduction under the clearance floor ``floor = (previous, next)`` (fractions of the chord).
 
     ``next`` becomes the model's ``clearance_floor``; where it does not fit (the clearance
-    solution is not certified, e.g. the floor does not fit inside the bound) it is bisected
-    towards ``previous``, three times at most. ``None``: the model as it is.
+    solution is neither certified nor feasible, e.g. the floor does not fit inside the bound) it
+    is bisected towards ``previous``, three times at most. ``None``: the model as it is.
     """
     if floor is None:
         return model.reproduce(cons)
@@ -228,8 +285,9 @@ def _reproduce(model: TLFSD, cons: dict, floor: tuple[float, float] | None) -> T
     for _ in range(4):
         model.configure(clearance_floor=hi)
         X, info = model.reproduce(cons, return_info=True)
-        if X.ndim != 2 or info["clearance"] is None or bool(info["clearance"]["certified"]):
-            return X
+        c = info["clearance"]
+        if X.ndim != 2 or c is None or bool(c["certified"]) or float(c["min_margin"]) >= -1e-9:
+            return X  # certified, or at least clear of every row and inside the bound: worth a label
         hi = 0.5 * (lo + hi)
     model.configure(clearance_floor=lo)  # none fits: the last floor, which did
     return model.reproduce(cons)

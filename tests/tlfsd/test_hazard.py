@@ -219,3 +219,38 @@ def test_ramp_and_bound_rows():
         assert bool(((a[0, :, 0] * p).sum(-1) >= b[0, :, 0]).all())
     far = torch.tensor([3.0, 2.0 + 2.01], dtype=torch.float64)
     assert not bool(((a[0, :, 0] * far).sum(-1) >= b[0, :, 0]).all())
+
+
+def test_crossing_balls_kept_clear_at_every_time(tmp_path):
+    """A ball set on the failed-only reproduction is kept clear of (radius + floor L) at every time where the
+    ramp is 1, certified; a ball holding the start is left out; saving keeps the balls; bad ones raise."""
+    from tlfsd_torch.io import load_model, save_model
+
+    lay = make_failed_only_suite(1, seed=5)[0]
+    model = TLFSD().fit(None, lay.failed)
+    X0 = model.reproduce(lay.constraints)
+    L = lay.chord_length
+    c = X0[50]
+    model.set_crossings(torch.cat([c, torch.tensor([0.05 * L], dtype=c.dtype)])[None])
+    X, info = model.reproduce(lay.constraints, return_info=True)
+    need = 0.05 * L + model.config.clearance_floor * L if model.config.clearance_floor else 0.15 * L
+    d = (X - c).norm(dim=-1)
+    ramp = clearance_ramp(torch.tensor([0, X.shape[0] - 1]), X.shape[0], model.config.clearance_ramp, X)
+    assert bool((d[ramp >= 1] >= need * (1 - 1e-9)).all()), float(d[ramp >= 1].min() / need)
+    assert bool(info["clearance"]["certified"]) and info["clearance"]["radius"].shape[0] >= 2
+    assert lay.evaluate(_np(X))["bounded"] and lay.evaluate(_np(X))["constraints_met"]
+    # saved and loaded: the same reproduction
+    save_model(model, tmp_path / "m.safetensors")
+    back = load_model(tmp_path / "m.safetensors")
+    torch.testing.assert_close(back.crossings_, model.crossings_)
+    torch.testing.assert_close(back.reproduce(lay.constraints), X, rtol=0, atol=1e-9 * L)
+    # a ball round the start is left out: the reproduction is the one without it
+    start = torch.as_tensor(lay.constraints[0], dtype=X.dtype)
+    model.set_crossings(torch.cat([start, torch.tensor([0.05 * L], dtype=X.dtype)])[None])
+    torch.testing.assert_close(model.reproduce(lay.constraints), X0, rtol=0, atol=1e-9 * L)
+    model.set_crossings(None)
+    assert model.crossings_ is None
+    for bad in (torch.zeros(2, 5, dtype=torch.float64), torch.tensor([[0.0] * lay.n + [-1.0]]),
+                torch.tensor([[math.nan] * (lay.n + 1)])):
+        with pytest.raises(InputError):
+            model.set_crossings(bad)

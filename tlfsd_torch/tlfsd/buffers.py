@@ -102,6 +102,28 @@ class FittedModule(nn.Module):
         (what every step of :mod:`tlfsd_torch.tlfsd` takes; rebuilt on each call, so never stale)."""
         return Problem(self.fitted(), self._config, self._cache)
 
+    crossings_ = property(lambda self: self.fitted().crossings if self._keys else None,
+                          doc="``(P, n + 1)`` crossing balls (centre, radius beyond the clearance floor; data units) "
+                              "that refinement learned (:meth:`set_crossings`), or None.")
+
+    def set_crossings(self, crossings: object) -> FittedModule:
+        """Keep clear of balls at every time (the clearance, ``failure="clearance"``); returns ``self``.
+
+        :meth:`refine` learns them where a failed reproduction met a failed demonstration
+        (:func:`tlfsd_torch.refine.crossing_balls`). Each ball is kept at its radius plus the
+        clearance floor (``clearance_floor`` of the chord), except where it holds the first or last
+        constraint. A fit forgets them; saving keeps them.
+
+        Parameters
+        ----------
+        crossings : array-like ``(P, n + 1)`` or None
+            Centres (data units) then the radius beyond the floor (``>= 0``); ``None`` or empty: none.
+        """
+        state = self.fitted()
+        c = None if crossings is None else torch.as_tensor(crossings, dtype=self.dtype, device=self.device)
+        self._store(state.with_crossings(c).to_tensors())
+        return self
+
     def _store(self, tensors: dict[str, Tensor]) -> None:
         """Replace the fitted-state buffers (own copies: no storage shared between them)."""
         for k in self._keys:

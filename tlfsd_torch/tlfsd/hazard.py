@@ -243,12 +243,39 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     free = torch.ones(T, dtype=torch.bool, device=sol.X.device)
     free[cons.index] = False
     mask = (r > 0) & free
+    if problem.state.crossings is not None:
+        m, r, mask, fb = _with_crossings(problem.state.crossings, cons, ref, fl, L, ramp, free,
+                                         (m, r, mask, fb))
     bound = cfg.bound if cfg.bound is not None else (math.inf if problem.modes else 0.5)
     if cons.index.numel() < 2:
         bound = math.inf
     la, lb = _bound(cons, ref, mf.expand(R, T, n), L, bound)
     lmask = free.expand(R, la.shape[1], T).clone()
     return ClearanceRows(m=m, r=r, mask=mask, fallback=fb, lin_a=la, lin_b=lb, lin_mask=lmask, length=L)
+
+
+def _with_crossings(crossings: Tensor, cons: Constraints, X: Tensor, fl: float, L: Tensor, ramp: Tensor,
+                    free: Tensor, rows: tuple[Tensor, Tensor, Tensor, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The rows ``(m, r, mask, fallback)`` with the crossing balls ``(P, n + 1)`` appended as repellers at every
+    time: radius ``extra + floor L`` (times the ramp), left out where a ball holds the first or last constraint
+    (within 1.2 radii: a path pinned there could not leave it in time)."""
+    m, r, mask, fb = rows
+    R, _, T, n = m.shape
+    c = crossings[:, :n].to(m)
+    rad = crossings[:, n].to(m)[None] + fl * L[:, None]  # (R, P)
+    keep = rad > 0
+    if cons.index.numel():
+        for v in (cons.value[:, 0], cons.value[:, -1]):
+            keep = keep & ((v.detach().expand(R, n)[:, None] - c).norm(dim=-1) > 1.2 * rad)
+    mc = c[None, :, None].expand(R, c.shape[0], T, n)
+    rc = rad[..., None] * ramp
+    d = X[:, None] - mc
+    dn = row_norm(d)[..., None]
+    e0 = torch.zeros_like(d)
+    e0[..., 0] = 1.0
+    fc = torch.where(dn > 1e-12 * L[:, None, None, None], d / dn.clamp_min(1e-300), e0)
+    return (torch.cat([m, mc], 1), torch.cat([r, rc], 1), torch.cat([mask, keep[..., None] & (rc > 0) & free], 1),
+            torch.cat([fb, fc], 1))
 
 
 def _mode_rows(problem: Problem, sol: Solution, demos: bool) -> tuple[Tensor, Tensor, Tensor]:

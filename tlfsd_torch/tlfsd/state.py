@@ -6,7 +6,8 @@ keeps in registered buffers (keys with dots; the buffers use ``__`` instead):
 
 ``successful (M, T, n)``, ``failed (N, T, n)``, ``t (T,)``, ``mode_members (C, M)`` (bool),
 ``hazard (H, n)`` (with failed demos), ``tube2 ()``, ``mode_labels (M,)`` (long; optional: states
-saved before it load without it), and per encoded coordinate
+saved before it load without it), ``crossings (P, n + 1)`` (optional: the crossing balls refinement
+learned, :meth:`FittedState.with_crossings`), and per encoded coordinate
 ``{coord}.successful.{mean (C, T, n), cov (C, T, n, n), precision, n_components (C,)}`` and
 ``{coord}.failed.{mean (T, n), cov, precision, n_components ()}`` (with failed demos).
 """
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
@@ -55,6 +56,11 @@ class FittedState:
         ``(M,)`` discovered mode of every successful demo
         (:func:`~tlfsd_torch.tlfsd.discovery.discover_modes`; all 0 when the modes are off);
         ``None`` for states saved before it was kept.
+    crossings : Tensor or None
+        ``(P, n + 1)`` balls where a failed reproduction met a failed demonstration (centre, then the
+        radius beyond the clearance floor; data units), learned by refinement
+        (:func:`tlfsd_torch.refine.crossing_balls`) and kept clear of at every time
+        (:mod:`~tlfsd_torch.tlfsd.hazard`); ``None`` after a fit.
     """
 
     successful: Tensor
@@ -64,6 +70,11 @@ class FittedState:
     hazard: Tensor | None
     tube2: float
     mode_labels: Tensor | None = None
+    crossings: Tensor | None = None
+
+    def with_crossings(self, crossings: Tensor | None) -> FittedState:
+        """The same state with the crossing balls ``crossings (P, n + 1)`` (or none)."""
+        return replace(self, crossings=_checked_crossings(crossings, int(self.failed.shape[-1])))
 
     def to_tensors(self) -> dict[str, Tensor]:
         """The flat form (module docstring), detached and contiguous."""
@@ -78,6 +89,8 @@ class FittedState:
             st["hazard"] = self.hazard
         if self.mode_labels is not None:
             st["mode_labels"] = self.mode_labels
+        if self.crossings is not None:
+            st["crossings"] = self.crossings
         st.update(self.encodings.to_tensors())
         return {k: v.detach().contiguous() for k, v in st.items()}
 
@@ -103,7 +116,20 @@ class FittedState:
             members = []
         encodings = Encodings.from_tensors(tensors.__getitem__, config.encoded_coordinates, members,
                                            int(F.shape[0]))
-        return cls(S, F, tensors["t"], encodings, tensors.get("hazard"), float(tensors["tube2"]), labels)
+        crossings = _checked_crossings(tensors.get("crossings"), int(F.shape[-1]))
+        return cls(S, F, tensors["t"], encodings, tensors.get("hazard"), float(tensors["tube2"]), labels, crossings)
+
+
+def _checked_crossings(c: Tensor | None, n: int) -> Tensor | None:
+    """``c (P, n + 1)`` with finite entries and radii ``>= 0`` (else :class:`InputError`); ``None`` if empty."""
+    if c is None or c.numel() == 0:
+        return None
+    if c.ndim != 2 or c.shape[1] != n + 1 or not c.is_floating_point():
+        raise InputError(f"crossings must be a float tensor of shape (P, {n + 1}) (centre, radius), "
+                         f"got {tuple(c.shape)} {c.dtype}")
+    if not bool(torch.isfinite(c).all()) or bool((c[:, n] < 0).any()):
+        raise InputError("crossings must be finite with radii >= 0")
+    return c
 
 
 def prepare_demos(successful: Any, failed: Any, config: TLFSDConfig, *, dtype: torch.dtype,
