@@ -2,6 +2,8 @@
 
     python -m tlfsd_torch fit --dataset datasets/reaching_2d_obstacle --out model.safetensors
     python -m tlfsd_torch fit --dataset datasets/pushing_3d_drawer --columns tool.x,tool.y,tool.z --out push.safetensors
+    python -m tlfsd_torch fit --dataset datasets/reaching_2d_obstacle --n-points 51 --policy-out out/tlfsd_policy \
+        --policy-env tlfsd_torch/PointReach2D-v0   # a LeRobot policy for lerobot-eval --policy.path=out/tlfsd_policy
     python -m tlfsd_torch reproduce --model model.safetensors --start 0.1,0.22 --goal 0.6,0.2 --out traj.csv
     python -m tlfsd_torch export --model model.safetensors --from-dataset datasets/reaching_2d_obstacle \\
         --dataset-out out/repro --repo-id me/repro
@@ -179,7 +181,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-nonfinite", action="store_true", help="skip episodes with NaN/inf instead of failing")
     _add_model_settings(p)
     p.add_argument("--device", default=None, help="torch device (default cpu)")
-    p.add_argument("--out", required=True, help="model file to write (.safetensors)")
+    p.add_argument("--out", default=None, help="model file to write (.safetensors); --out or --policy-out is needed")
+    p.add_argument("--policy-out", default=None, metavar="DIR",
+                   help="also write a LeRobot policy checkpoint (type tlfsd, with its processors) that "
+                        "lerobot-eval --policy.path=DIR loads (needs lerobot and the lerobot_policy_tlfsd plugin)")
+    p.add_argument("--policy-env", default=None, metavar="ENV_ID",
+                   help="gymnasium env id (e.g. tlfsd_torch/PointReach2D-v0) whose goal and horizon the policy takes")
+    p.add_argument("--policy-goal", default=None, metavar="x,y[,z]",
+                   help="goal state of the policy (default: --policy-env's goal, else the dataset's "
+                        "tlfsd_task.json goal, else the mean last position of the successful episodes)")
+    p.add_argument("--policy-horizon", type=int, default=None,
+                   help="env steps of the nominal motion (default: --policy-env's horizon, else n_points - 1)")
+    p.add_argument("--policy-replan-every", type=int, default=None, help="re-plan every this many steps")
     _add_progress_arg(p)
 
     p = sub.add_parser("reproduce", help="reproduce a trajectory from a saved model")
@@ -229,6 +242,8 @@ def _fit(args: argparse.Namespace) -> int:
     from .io import save_model
     from .model import TLFSD
 
+    if not args.out and not args.policy_out:
+        raise CLIError("fit: give --out FILE (a model file), --policy-out DIR (a LeRobot policy), or both")
     kwargs: dict[str, Any] = {name: getattr(args, name) for name in _FIT_SETTINGS}
     if args.device:
         kwargs["device"] = args.device
@@ -245,16 +260,78 @@ def _fit(args: argparse.Namespace) -> int:
           "fitting ...", file=sys.stderr)
     model.fit(successful=eps.successful, failed=eps.failed, progress=args.progress)
     print(f"fitted in {time.perf_counter() - t1:.1f} s", file=sys.stderr)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    meta = {"dataset": str(Path(args.dataset).resolve()), "repo_id": eps.repo_id, "feature": eps.feature,
-            "columns": json.dumps(eps.names or eps.columns), "fps": repr(eps.fps),
-            "successful_episodes": json.dumps(eps.successful_episodes),
-            "failed_episodes": json.dumps(eps.failed_episodes)}
-    save_model(model, out, metadata=meta)
+    written = []
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        meta = {"dataset": str(Path(args.dataset).resolve()), "repo_id": eps.repo_id, "feature": eps.feature,
+                "columns": json.dumps(eps.names or eps.columns), "fps": repr(eps.fps),
+                "successful_episodes": json.dumps(eps.successful_episodes),
+                "failed_episodes": json.dumps(eps.failed_episodes)}
+        save_model(model, out, metadata=meta)
+        written.append(str(out))
+    if args.policy_out:
+        written.append(_write_policy(model, eps, args))
     print(f"fitted on {len(eps.successful)} successful and {len(eps.failed)} failed episodes "
-          f"(n={eps.n_dims}, columns {eps.names or eps.columns}); wrote {out}")
+          f"(n={eps.n_dims}, columns {eps.names or eps.columns}); wrote {', '.join(written)}")
     return 0
+
+
+def _policy_goal_horizon(model: Any, eps: Any, args: argparse.Namespace) -> tuple[list[float], int, str]:
+    """The policy's goal and horizon: explicit options, else ``--policy-env``'s, else from the data."""
+    goal = parse_point(args.policy_goal, "--policy-goal") if args.policy_goal else None
+    horizon = args.policy_horizon
+    source = "--policy-goal" if goal is not None else ""
+    if args.policy_env and (goal is None or horizon is None):
+        try:
+            import gymnasium as gym
+
+            import tlfsd_torch.envs  # noqa: F401  (registers the tlfsd_torch/... ids)
+        except ImportError as e:
+            raise CLIError(f"--policy-env needs gymnasium ({e})") from e
+        try:
+            env = gym.make(args.policy_env)
+        except gym.error.Error as e:
+            raise CLIError(f"--policy-env {args.policy_env!r}: {e}") from e
+        try:
+            u = env.unwrapped
+            if goal is None:
+                goal, source = [float(v) for v in np.asarray(u.goal, dtype=np.float64).reshape(-1)], args.policy_env
+            if horizon is None:
+                horizon = int(u.horizon)
+        finally:
+            env.close()
+    scene = Path(args.dataset) / "tlfsd_task.json"  # the project's generated datasets record their goal
+    if goal is None and scene.is_file() and "goal" in (meta := json.loads(scene.read_text())):
+        goal, source = [float(v) for v in meta["goal"]], f"{scene}"
+    if goal is None:
+        # the goal the successful demonstrations reach: the mean of their last positions
+        goal = [float(v) for v in np.mean([np.asarray(X[-1].cpu(), dtype=np.float64) for X in eps.successful], 0)]
+        source = "mean last position of the successful episodes"
+    if horizon is None:
+        horizon = int(model.n_points) - 1
+    if horizon < 1:
+        raise CLIError(f"--policy-horizon must be >= 1, got {horizon}")
+    if len(goal) != int(model.n_dims_):
+        raise CLIError(f"the policy goal has {len(goal)} values but the model is {int(model.n_dims_)}-D")
+    return goal, horizon, source
+
+
+def _write_policy(model: Any, eps: Any, args: argparse.Namespace) -> str:
+    """Write a LeRobot ``tlfsd`` policy checkpoint (config, weights, processors) to ``--policy-out``."""
+    goal, horizon, source = _policy_goal_horizon(model, eps, args)
+    try:
+        from .lerobot_policy import TLFSDLeRobotPolicy
+    except ImportError as e:
+        raise CLIError(f"--policy-out needs lerobot ({e})") from e
+    # saved for the CPU; lerobot-eval --policy.device=... moves it
+    policy = TLFSDLeRobotPolicy.from_model(model, goal, horizon=horizon, replan_every=args.policy_replan_every,
+                                           device="cpu")
+    out = Path(args.policy_out)
+    out.mkdir(parents=True, exist_ok=True)
+    policy.save_pretrained(out)
+    print(f"policy: goal {goal} ({source}), horizon {horizon} steps", file=sys.stderr)
+    return f"{out} (LeRobot policy, lerobot-eval --policy.path={out})"
 
 
 def _load(path: str, device: str | None) -> Any:

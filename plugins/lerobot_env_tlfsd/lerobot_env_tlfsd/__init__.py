@@ -1,0 +1,202 @@
+"""LeRobot env plugin: tlfsd_torch's reaching environments for ``lerobot-eval``.
+
+LeRobot's command lines import every installed distribution whose name starts with
+``lerobot_env_`` (``lerobot.utils.import_utils.register_third_party_plugins``); importing this
+module registers three ``EnvConfig`` types:
+
+=========================  ==================================  =============================
+``--env.type=``            gymnasium env (tlfsd_torch id)      ``observation.state``
+=========================  ==================================  =============================
+``tlfsd_point_reach_2d``   ``tlfsd_torch/PointReach2D-v0``     point position ``(2,)``
+``tlfsd_point_reach_3d``   ``tlfsd_torch/PointReach3D-v0``     point position ``(3,)``
+``tlfsd_ur5e_reach``       ``tlfsd_torch/UR5eReach-v0``        UR5e joints ``(6,)`` (rad)
+=========================  ==================================  =============================
+
+Observations: the env's ``agent_pos`` -> ``observation.state``, ``phase`` (step / horizon) ->
+``observation.phase`` (what the ``tlfsd`` policy reads), and for the UR5e ``tool_pos`` ->
+``observation.tool_pos``. The action is the next target state (``control_mode="position"``), cast to
+float32 by the env postprocessor (LeRobot steps sims in float32); ``info["is_success"]`` is the env's.
+
+LeRobot builds each env with ``gym.make(package_name/task)`` after importing ``package_name``,
+also in its worker processes (``--eval.use_async_envs=true``, the default), where only that package is
+imported. ``import tlfsd_torch`` registers nothing, so the ids used here live in this plugin's own
+namespace, ``lerobot_env_tlfsd/PointReach2D-v0`` ..., registered on import with the very spec
+(entry point, kwargs, episode limit) of the ``tlfsd_torch/...`` id.
+
+The envs are state-only (no camera): run ``lerobot-eval`` with ``--eval.recording=true`` (otherwise
+lerobot renders videos from the observation and fails) and ``--eval.n_episodes`` equal to
+``--eval.batch_size`` (lerobot 0.7.1 records every batch into the same folder)::
+
+    lerobot-eval --policy.path=out/tlfsd_policy --env.type=tlfsd_point_reach_2d --eval.n_episodes=20 \\
+        --eval.batch_size=20 --eval.recording=true --policy.device=cpu --output_dir=out/eval_2d
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig, _gym_settings
+from lerobot.processor import DeviceProcessorStep, PolicyProcessorPipeline
+from lerobot.utils.constants import ACTION, OBS_STATE
+
+import tlfsd_torch.envs as _tlfsd_envs
+
+__all__ = ["TLFSDPointReach2DEnv", "TLFSDPointReach3DEnv", "TLFSDUR5eReachEnv", "register_gym_ids", "scene_kwargs",
+           "NAMESPACE"]
+
+NAMESPACE = "lerobot_env_tlfsd"
+OBS_PHASE = "observation.phase"
+
+
+def register_gym_ids() -> tuple[str, ...]:
+    """Register ``lerobot_env_tlfsd/<name>`` for every ``tlfsd_torch/<name>`` (idempotent); returns the ids."""
+    ids = []
+    for src in _tlfsd_envs.register_envs():
+        dst = f"{NAMESPACE}/{src.split('/', 1)[1]}"
+        if dst not in gym.registry:
+            spec = gym.spec(src)
+            gym.register(id=dst, entry_point=spec.entry_point, kwargs=dict(spec.kwargs),
+                         max_episode_steps=spec.max_episode_steps)
+        ids.append(dst)
+    return tuple(ids)
+
+
+def scene_kwargs(scene: str) -> dict[str, Any]:
+    """``PointReachEnv`` keyword arguments for a generated dataset's scene (``tlfsd_task.json``).
+
+    The hidden box, the goal, the start ball (centre the novel starts' mean, radius their largest
+    distance from it), and the env's default speed limit (0.25) and goal tolerance (0.02) per unit
+    of the scene's start-goal distance ``scale_m``.
+    """
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from tlfsd_torch.errors import InputError
+    from tlfsd_torch.geometry import Box
+
+    path = Path(scene)
+    path = path / "tlfsd_task.json" if path.is_dir() else path
+    if not path.is_file():
+        raise InputError(f"--env.scene: no scene file at {path} (give a generated dataset folder or its "
+                         "tlfsd_task.json)")
+    meta = json.loads(path.read_text())
+    try:
+        box, starts = meta["obstacle_box"], np.asarray(meta["novel_starts"], dtype=np.float64)
+        goal, scale = np.asarray(meta["goal"], dtype=np.float64), float(meta["scale_m"])
+    except KeyError as e:
+        raise InputError(f"--env.scene: {path} lacks {e} (not a scene of the project's generators)") from None
+    centre = starts.mean(0)
+    return {"obstacle": Box(np.asarray(box["center"]), np.asarray(box["half_extents"]), np.asarray(box["rotation"])),
+            "start_center": centre, "goal": goal,
+            "start_radius": float(np.linalg.norm(starts - centre, axis=-1).max()),
+            "max_step": 0.25 * scale, "goal_tolerance": 0.02 * scale}
+
+
+def _features(n: int, extra: dict[str, int] | None = None) -> dict[str, PolicyFeature]:
+    f = {ACTION: PolicyFeature(FeatureType.ACTION, (n,)), "agent_pos": PolicyFeature(FeatureType.STATE, (n,)),
+         "phase": PolicyFeature(FeatureType.STATE, (1,))}
+    for k, m in (extra or {}).items():
+        f[k] = PolicyFeature(FeatureType.STATE, (m,))
+    return f
+
+
+def _features_map(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    m = {ACTION: ACTION, "agent_pos": OBS_STATE, "phase": OBS_PHASE}
+    m.update({k: f"observation.{k}" for k in extra})
+    return m
+
+
+@dataclass
+class _TLFSDReachEnv(EnvConfig):
+    """Options shared by the tlfsd reaching envs; ``None`` keeps the env's own default.
+
+    Attributes
+    ----------
+    max_step : float, optional
+        Speed limit per step (env units: m, or rad for the UR5e).
+    start_radius : float, optional
+        Radius of the ball the start is sampled from.
+    goal_tolerance : float, optional
+        Distance to the goal that counts as reached.
+    episode_length : int, optional
+        Episode limit in steps (default ``horizon + horizon // 5`` = 60).
+    scene : str, optional
+        A dataset folder (or its ``tlfsd_task.json``) written by the project's generators
+        (``datasets/reaching_2d_obstacle``): the env takes that scene's hidden box and goal, starts
+        in the ball round its novel starts, and scales the speed limit and the goal tolerance by
+        its start-goal distance (``scale_m``), so that a policy fitted on the dataset is judged where
+        its demonstrations were recorded (point envs only).
+    """
+
+    fps: int = 25
+    max_step: float | None = None
+    start_radius: float | None = None
+    goal_tolerance: float | None = None
+    episode_length: int | None = None
+    scene: str | None = None
+
+    @property
+    def package_name(self) -> str:
+        return NAMESPACE
+
+    @property
+    def gym_kwargs(self) -> dict[str, Any]:
+        kw: dict[str, Any] = {k: getattr(self, k) for k in ("max_step", "start_radius", "goal_tolerance")
+                              if getattr(self, k) is not None}
+        if self.episode_length is not None:
+            kw["max_episode_steps"] = int(self.episode_length)
+        if self.scene is not None:
+            kw = {**scene_kwargs(self.scene), **kw}  # explicit options win
+        return kw
+
+    def sim_settings(self) -> dict[str, Any]:
+        # the action is the next target state: an absolute position command
+        return _gym_settings(self, "position")
+
+    def get_env_processors(self) -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
+        """Identity on observations; actions cast to float32 on the CPU.
+
+        The env steps in float32 anyway (LeRobot's vector env casts every action); the cast also makes
+        ``--eval.recording=true`` work for policies that plan in float64 (``tlfsd``), since the
+        recording dataset's ``action`` feature is float32.
+        """
+        post = PolicyProcessorPipeline(steps=[DeviceProcessorStep(device="cpu", float_dtype="float32")])
+        return PolicyProcessorPipeline(steps=[]), post
+
+
+@EnvConfig.register_subclass("tlfsd_point_reach_2d")
+@dataclass
+class TLFSDPointReach2DEnv(_TLFSDReachEnv):
+    """``tlfsd_torch/PointReach2D-v0``: a 2-D point reaching ``(1, 0)`` past a hidden box."""
+
+    task: str | None = "PointReach2D-v0"
+    features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(2))
+    features_map: dict[str, str] = field(default_factory=_features_map)
+
+
+@EnvConfig.register_subclass("tlfsd_point_reach_3d")
+@dataclass
+class TLFSDPointReach3DEnv(_TLFSDReachEnv):
+    """``tlfsd_torch/PointReach3D-v0``: a 3-D point reaching ``(1, 0, 0)`` past a hidden box."""
+
+    task: str | None = "PointReach3D-v0"
+    features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(3))
+    features_map: dict[str, str] = field(default_factory=_features_map)
+
+
+@EnvConfig.register_subclass("tlfsd_ur5e_reach")
+@dataclass
+class TLFSDUR5eReachEnv(_TLFSDReachEnv):
+    """``tlfsd_torch/UR5eReach-v0``: a kinematic UR5e in joint space (state = 6 joints, rad)."""
+
+    task: str | None = "UR5eReach-v0"
+    features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(6, {"tool_pos": 3}))
+    features_map: dict[str, str] = field(default_factory=lambda: _features_map(("tool_pos",)))
+
+
+register_gym_ids()
