@@ -91,7 +91,7 @@ def test_fit_policy_out_then_lerobot_eval_matches_evaluate_policy(tmp_path):
           f"--eval.n_episodes={n}", f"--eval.batch_size={n}", "--eval.use_async_envs=false",
           "--eval.recording=true", f"--output_dir={out_dir}", "--policy.device=cpu", f"--seed={seed}"], 180)
     info = json.loads((out_dir / "eval_info.json").read_text())
-    per = [e for task in info["per_task"] for e in task["metrics"]["per_episode"]]
+    per = _per_episode(info, seed)
     lr = np.array([e["success"] for e in per], dtype=bool)
 
     policy = TLFSDLeRobotPolicy.from_pretrained(policy_dir)
@@ -103,13 +103,26 @@ def test_fit_policy_out_then_lerobot_eval_matches_evaluate_policy(tmp_path):
     assert 0 < lr.sum() < n  # a dataset of another layout than the env: both outcomes occur
 
 
+def _per_episode(info: dict, seed: int) -> list[dict]:
+    """``[{"seed", "success"}]`` from lerobot-eval's eval_info.json: 0.7 lists episodes with their seeds;
+    0.6 lists the successes only (its episodes use seeds ``seed, seed + 1, ...``)."""
+    out: list[dict] = []
+    for task in info["per_task"]:
+        m = task["metrics"]
+        if "per_episode" in m:
+            out += [{"seed": e["seed"], "success": bool(e["success"])} for e in m["per_episode"]]
+        else:
+            out += [{"seed": seed + len(out) + i, "success": bool(v)} for i, v in enumerate(m["successes"])]
+    return out
+
+
 def _eval(policy_dir: Path, out_dir: Path, env_type: str, n: int, seed: int, *extra: str) -> tuple[dict, np.ndarray]:
     """``lerobot-eval`` of a checkpoint: its eval_info.json and per-episode successes."""
     _run([_lerobot_eval_exe(), f"--policy.path={policy_dir}", f"--env.type={env_type}", *extra,
           f"--eval.n_episodes={n}", f"--eval.batch_size={n}", "--eval.use_async_envs=false",
           "--eval.recording=true", f"--output_dir={out_dir}", "--policy.device=cpu", f"--seed={seed}"], 240)
     info = json.loads((out_dir / "eval_info.json").read_text())
-    per = [e for task in info["per_task"] for e in task["metrics"]["per_episode"]]
+    per = _per_episode(info, seed)
     assert [e["seed"] for e in per] == list(range(seed, seed + n))
     return info, np.array([e["success"] for e in per], dtype=bool)
 

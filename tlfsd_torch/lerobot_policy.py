@@ -231,8 +231,8 @@ class TLFSDLeRobotPolicy(PreTrainedPolicy):
         return cls.from_demonstrations(eps.successful, eps.failed, goal, horizon=horizon,
                                        replan_every=replan_every, device=device, **tlfsd_kwargs)
 
-    def _save_pretrained(self, save_directory: Path) -> None:
-        super()._save_pretrained(save_directory)
+    def _save_pretrained(self, save_directory: Path, **kwargs: Any) -> None:
+        super()._save_pretrained(save_directory, **kwargs)  # lerobot 0.6 passes state_dict=, 0.4 and 0.7 do not
         pre, post = make_tlfsd_pre_post_processors(self.config)
         pre.save_pretrained(save_directory)
         post.save_pretrained(save_directory)

@@ -13,9 +13,11 @@ module registers three ``EnvConfig`` types:
 =========================  ==================================  =============================
 
 Observations: the env's ``agent_pos`` -> ``observation.state``, ``phase`` (step / horizon) ->
-``observation.phase`` (what the ``tlfsd`` policy reads), and for the UR5e ``tool_pos`` ->
-``observation.tool_pos``. The action is the next target state (``control_mode="position"``), cast to
-float32 by the env postprocessor (LeRobot steps sims in float32); ``info["is_success"]`` is the env's.
+``observation.phase`` (what the ``tlfsd`` policy reads), ``environment_state`` (goal, phase; added by
+:class:`EnvironmentState`, for LeRobot's ACT and diffusion policies) ->
+``observation.environment_state``, and for the UR5e ``tool_pos`` -> ``observation.tool_pos``. The
+action is the next target state (``control_mode="position"``), cast to float32 by the env
+postprocessor (LeRobot steps sims in float32); ``info["is_success"]`` is the env's.
 
 LeRobot builds each env with ``gym.make(package_name/task)`` after importing ``package_name``,
 also in its worker processes (``--eval.use_async_envs=true``, the default), where only that package is
@@ -37,10 +39,16 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 from lerobot.configs import FeatureType, PolicyFeature
-from lerobot.envs.configs import EnvConfig, _gym_settings
+from lerobot.envs.configs import EnvConfig
+
+try:  # lerobot 0.7: env configs describe their sims through sim_settings(); 0.6 builds them in create_envs
+    from lerobot.envs.configs import _gym_settings
+except ImportError:
+    _gym_settings = None
 from lerobot.processor import DeviceProcessorStep, PolicyProcessorPipeline
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 import tlfsd_torch.envs as _tlfsd_envs
 
@@ -51,15 +59,41 @@ NAMESPACE = "lerobot_env_tlfsd"
 OBS_PHASE = "observation.phase"
 
 
+class EnvironmentState(gym.ObservationWrapper):
+    """Adds ``environment_state = (goal, phase)``, shape ``(n + 1,)``, to a tlfsd env's observation.
+
+    LeRobot's ACT and diffusion policies refuse state-only inputs without an environment state
+    (``validate_features``); the goal and the phase are what a policy of these envs needs besides
+    the state. The ``tlfsd`` policy ignores it.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._goal = np.asarray(env.unwrapped.goal, dtype=np.float64).reshape(-1)
+        box = gym.spaces.Box(-np.inf, np.inf, shape=(self._goal.size + 1,), dtype=np.float64)
+        self.observation_space = gym.spaces.Dict({**env.observation_space.spaces, "environment_state": box})
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {**observation, "environment_state": np.concatenate([self._goal, observation["phase"]])}
+
+
+def _make_with_environment_state(inner: str, **kwargs: Any) -> gym.Env:
+    """The tlfsd env at entry point ``inner``, with :class:`EnvironmentState`."""
+    from gymnasium.envs.registration import load_env_creator
+
+    return EnvironmentState(load_env_creator(inner)(**kwargs))
+
+
 def register_gym_ids() -> tuple[str, ...]:
-    """Register ``lerobot_env_tlfsd/<name>`` for every ``tlfsd_torch/<name>`` (idempotent); returns the ids."""
+    """Register ``lerobot_env_tlfsd/<name>`` for every ``tlfsd_torch/<name>`` (idempotent): the same env, kwargs
+    and episode limit, with :class:`EnvironmentState`; returns the ids."""
     ids = []
     for src in _tlfsd_envs.register_envs():
         dst = f"{NAMESPACE}/{src.split('/', 1)[1]}"
         if dst not in gym.registry:
             spec = gym.spec(src)
-            gym.register(id=dst, entry_point=spec.entry_point, kwargs=dict(spec.kwargs),
-                         max_episode_steps=spec.max_episode_steps)
+            gym.register(id=dst, entry_point=_make_with_environment_state,
+                         kwargs={"inner": spec.entry_point, **spec.kwargs}, max_episode_steps=spec.max_episode_steps)
         ids.append(dst)
     return tuple(ids)
 
@@ -97,16 +131,17 @@ def scene_kwargs(scene: str) -> dict[str, Any]:
             "max_step": 0.25 * scale, "goal_tolerance": 0.02 * scale}
 
 
-def _features(n: int, extra: dict[str, int] | None = None) -> dict[str, PolicyFeature]:
+def _features(n: int, extra: dict[str, int] | None = None, goal: int | None = None) -> dict[str, PolicyFeature]:
     f = {ACTION: PolicyFeature(FeatureType.ACTION, (n,)), "agent_pos": PolicyFeature(FeatureType.STATE, (n,)),
-         "phase": PolicyFeature(FeatureType.STATE, (1,))}
+         "phase": PolicyFeature(FeatureType.STATE, (1,)),
+         "environment_state": PolicyFeature(FeatureType.ENV, ((n if goal is None else goal) + 1,))}
     for k, m in (extra or {}).items():
         f[k] = PolicyFeature(FeatureType.STATE, (m,))
     return f
 
 
 def _features_map(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    m = {ACTION: ACTION, "agent_pos": OBS_STATE, "phase": OBS_PHASE}
+    m = {ACTION: ACTION, "agent_pos": OBS_STATE, "phase": OBS_PHASE, "environment_state": OBS_ENV_STATE}
     m.update({k: f"observation.{k}" for k in extra})
     return m
 
@@ -156,6 +191,8 @@ class _TLFSDReachEnv(EnvConfig):
 
     def sim_settings(self) -> dict[str, Any]:
         # the action is the next target state: an absolute position command
+        if _gym_settings is None:
+            raise NotImplementedError("sim_settings() is lerobot 0.7's; this lerobot builds envs in create_envs()")
         return _gym_settings(self, "position")
 
     def get_env_processors(self) -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
