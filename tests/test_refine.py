@@ -122,12 +122,18 @@ def test_bad_arguments():
         m.refine(cons, "not callable")
 
 
-@pytest.mark.skipif(not HAS_DATA, reason="paper data ../shared/data/iterate_from_failure_2d is absent")
-def test_paper_iterate_from_failure():
+def _example():
+    """``examples/iterate_from_failure.py`` as a module."""
     path = Path(__file__).resolve().parents[1] / "examples" / "iterate_from_failure.py"
     spec = importlib.util.spec_from_file_location("iterate_from_failure", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.skipif(not HAS_DATA, reason="paper data ../shared/data/iterate_from_failure_2d is absent")
+def test_paper_iterate_from_failure():
+    mod = _example()
     hist, d, box = mod.run(verbose=False)  # the paper's settings (8 components, time-indexed), 0.8 eta*
     assert hist.succeeded and hist.n_iterations <= 3  # the paper needs 3
     # every reproduction stays in the scene: no excursion beyond twice the failed demo's extent
@@ -207,10 +213,7 @@ def test_fitting_inside_refine_resamples_once():
 @pytest.mark.skipif(not HAS_DATA, reason="paper data ../shared/data/iterate_from_failure_2d is absent")
 def test_paper_iterate_from_failure_with_defaults():
     """Issue 13: on iterate_from_failure_2d the library defaults clear within 3 iterations, fitted first."""
-    path = Path(__file__).resolve().parents[1] / "examples" / "iterate_from_failure.py"
-    spec = importlib.util.spec_from_file_location("iterate_from_failure", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _example()
     from tlfsd_torch.paper_data import load_paper_data
 
     d = load_paper_data("iterate_from_failure_2d")
