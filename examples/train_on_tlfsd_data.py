@@ -62,10 +62,9 @@ def _env_state(goal: np.ndarray, T: int) -> np.ndarray:
 
 def build_datasets(out: Path, n_starts: int, start_radius: float | None) -> dict:
     """The raw and the TLFSD-generated datasets (module docstring); returns what they hold."""
-    from lerobot_env_tlfsd import scene_kwargs
-
     from tlfsd_torch import TLFSD
     from tlfsd_torch.datasets import export_dataset, load_labelled_episodes
+    from tlfsd_torch.envs import scene_kwargs
     from tlfsd_torch.policies import evaluate_policy
 
     scene = scene_kwargs(str(DATASET))

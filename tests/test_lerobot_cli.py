@@ -131,8 +131,7 @@ def test_lerobot_demo_on_the_dataset_scene(tmp_path):
     """Issue 14, Must show 1 (what ``make lerobot-demo`` runs): the policy fitted on the dataset, judged in the
     env of the dataset's scene (``--env.scene``), >= 90 % over 20 episodes, episode by episode the same as
     ``evaluate_policy`` on the same seeds."""
-    from lerobot_env_tlfsd import scene_kwargs
-
+    from tlfsd_torch.envs import scene_kwargs
     from tlfsd_torch.lerobot_policy import TLFSDLeRobotPolicy
     from tlfsd_torch.policies import evaluate_policy
 

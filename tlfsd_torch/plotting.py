@@ -38,23 +38,27 @@ def draw_box_2d(ax, box, label: str = "obstacle (hidden)", **kw) -> None:
 def draw_crossings_2d(ax, model: Any, constraints: Mapping[int, Any], **kw) -> int:
     """Draw the crossing balls a refined model keeps clear of (``model.crossings_``), at the radius kept.
 
-    The radius is the ball's own plus ``clearance_floor`` times the chord (first to last constraint);
-    balls that hold the start or the goal (left out by the clearance) are not drawn. Dashed purple
+    The radius and the balls left out (those that hold the start or the goal) are the clearance's
+    (:func:`tlfsd_torch.tlfsd.hazard.crossing_radii`, the floor in force times the chord). Dashed purple
     circles by default (``kw`` overrides the style). Returns the number drawn.
     """
+    import torch
     from matplotlib.patches import Circle
+
+    from .tlfsd.hazard import crossing_radii, default_floor
 
     balls = model.crossings_
     if balls is None or not model.config.clearing or len(constraints) < 2:
         return 0
-    ends = [_np(constraints[min(constraints)]).reshape(-1), _np(constraints[max(constraints)]).reshape(-1)]
-    L = float(np.linalg.norm(ends[1] - ends[0]))
-    floor = model.config.clearance_floor or 0.0
-    kept = [b for b in _np(balls) if all(np.linalg.norm(e - b[:-1]) > 1.2 * (b[-1] + floor * L) for e in ends)]
+    ends = tuple(torch.as_tensor(_np(constraints[k]).reshape(1, -1), dtype=balls.dtype)
+                 for k in (min(constraints), max(constraints)))
+    fl = default_floor(model.config, model.successful_.shape[0] > 0)
+    rad, keep = crossing_radii(balls.detach().cpu(), fl * (ends[1] - ends[0]).norm(dim=-1), ends)
     style = dict(fill=False, ls="--", color="tab:purple", lw=1.3, zorder=5)
     style.update(kw)
-    for i, b in enumerate(kept):
-        ax.add_patch(Circle(b[:2], b[-1] + floor * L, label="crossing ball (kept clear)" if i == 0 else None,
+    kept = keep[0].nonzero()[:, 0].tolist()
+    for i, j in enumerate(kept):
+        ax.add_patch(Circle(_np(balls[j, :2]), float(rad[0, j]), label="crossing ball (kept clear)" if i == 0 else None,
                             **style))
     return len(kept)
 

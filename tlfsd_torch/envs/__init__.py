@@ -27,10 +27,10 @@ from __future__ import annotations
 import gymnasium as gym
 
 from .base import ReachEnv
-from .point_reach import PointReachEnv, default_obstacle
+from .point_reach import PointReachEnv, default_obstacle, scene_kwargs
 
-__all__ = ["ReachEnv", "PointReachEnv", "UR5eReachEnv", "default_obstacle", "register_envs", "ENV_IDS",
-           "HORIZON"]
+__all__ = ["ReachEnv", "PointReachEnv", "UR5eReachEnv", "default_obstacle", "scene_kwargs", "register_envs",
+           "ENV_IDS", "HORIZON"]
 
 HORIZON = 50  # steps of the registered envs' nominal motion (a plan of HORIZON + 1 points)
 

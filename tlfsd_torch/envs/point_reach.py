@@ -18,7 +18,10 @@ from ..errors import InputError
 from ..geometry import Box
 from .base import ReachEnv
 
-__all__ = ["PointReachEnv", "default_obstacle"]
+__all__ = ["PointReachEnv", "default_obstacle", "scene_kwargs", "MAX_STEP", "GOAL_TOLERANCE"]
+
+MAX_STEP = 0.25  # default speed limit per step, in units of the start-goal distance
+GOAL_TOLERANCE = 0.02  # default distance to the goal that counts as reached, same units
 
 
 def default_obstacle(dim: int) -> Box:
@@ -68,8 +71,8 @@ class PointReachEnv(ReachEnv):
     """
 
     def __init__(self, dim: int = 2, *, horizon: int = 50, obstacle: Box | None = None,
-                 start_center: Any = None, goal: Any = None, start_radius: float = 0.1, max_step: float = 0.25,
-                 goal_tolerance: float = 0.02, render_mode: str | None = None):
+                 start_center: Any = None, goal: Any = None, start_radius: float = 0.1, max_step: float = MAX_STEP,
+                 goal_tolerance: float = GOAL_TOLERANCE, render_mode: str | None = None):
         if dim not in (2, 3):
             raise InputError(f"dim must be 2 or 3, got {dim!r}")
         self.obstacle = obstacle if obstacle is not None else default_obstacle(dim)
@@ -137,3 +140,32 @@ def _circle(c: np.ndarray, r: float) -> Any:
     from matplotlib.patches import Circle
 
     return Circle(tuple(c), r, fill=False, ls="--", color="0.5")
+
+
+def scene_kwargs(scene: Any) -> dict[str, Any]:
+    """:class:`PointReachEnv` keyword arguments for the scene of a dataset the project generated.
+
+    ``scene`` is the dataset folder or its ``tlfsd_task.json`` (``datasets/generate.py`` writes it):
+    the hidden box, the goal, the start ball (centre the novel starts' mean, radius their largest
+    distance from it), and :data:`MAX_STEP` and :data:`GOAL_TOLERANCE` times the scene's
+    start-goal distance ``scale_m``. Raises :class:`~tlfsd_torch.errors.InputError` for a missing
+    or incomplete file.
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(scene)
+    path = path / "tlfsd_task.json" if path.is_dir() else path
+    if not path.is_file():
+        raise InputError(f"no scene file at {path} (give a generated dataset folder or its tlfsd_task.json)")
+    meta = json.loads(path.read_text())
+    try:
+        box, starts = meta["obstacle_box"], np.asarray(meta["novel_starts"], dtype=np.float64)
+        goal, scale = np.asarray(meta["goal"], dtype=np.float64), float(meta["scale_m"])
+    except KeyError as e:
+        raise InputError(f"{path} lacks {e} (not a scene of the project's generators)") from None
+    centre = starts.mean(0)
+    return {"obstacle": Box(np.asarray(box["center"]), np.asarray(box["half_extents"]), np.asarray(box["rotation"])),
+            "start_center": centre, "goal": goal,
+            "start_radius": float(np.linalg.norm(starts - centre, axis=-1).max()),
+            "max_step": MAX_STEP * scale, "goal_tolerance": GOAL_TOLERANCE * scale}

@@ -76,7 +76,7 @@ from .plan import treatment_of
 from .problem import Problem
 from .solve import Solution, reference_line
 
-__all__ = ["Cleared", "clearance_ramp", "bound_rows", "clearance_rows", "violation", "clear",
+__all__ = ["Cleared", "clearance_ramp", "bound_rows", "clearance_rows", "crossing_radii", "violation", "clear",
            "DENSE_MAX", "VIA_RAMP", "BENDING", "bending_band", "default_floor", "clearance_info"]
 
 # the clearance ramp at interior (via) constraints, a fraction of the motion
@@ -261,21 +261,50 @@ def _with_crossings(crossings: Tensor, cons: Constraints, X: Tensor, fl: float, 
     (within 1.2 radii: a path pinned there could not leave it in time)."""
     m, r, mask, fb = rows
     R, _, T, n = m.shape
-    c = crossings[:, :n].to(m)
-    rad = crossings[:, n].to(m)[None] + fl * L[:, None]  # (R, P)
-    keep = rad > 0
-    if cons.index.numel():
-        for v in (cons.value[:, 0], cons.value[:, -1]):
-            keep = keep & ((v.detach().expand(R, n)[:, None] - c).norm(dim=-1) > 1.2 * rad)
-    mc = c[None, :, None].expand(R, c.shape[0], T, n)
+    ends = (cons.value[:, 0].detach().expand(R, n), cons.value[:, -1].detach().expand(R, n)) if cons.index.numel() \
+        else ()
+    rad, keep = crossing_radii(crossings.to(m), fl * L, ends)
+    mc = crossings[:, :n].to(m)[None, :, None].expand(R, crossings.shape[0], T, n)
     rc = rad[..., None] * ramp
-    d = X[:, None] - mc
+    fc = _unit_away(X, mc, L)
+    return (torch.cat([m, mc], 1), torch.cat([r, rc], 1), torch.cat([mask, keep[..., None] & (rc > 0) & free], 1),
+            torch.cat([fb, fc], 1))
+
+
+def crossing_radii(crossings: Tensor, floor_length: Tensor, ends: tuple[Tensor, ...] = ()) -> tuple[Tensor, Tensor]:
+    """The radius each crossing ball is kept at, and whether it is kept, for ``R`` problems.
+
+    Parameters
+    ----------
+    crossings : Tensor
+        ``(P, n + 1)``: centres, then the radius beyond the floor (data units).
+    floor_length : Tensor
+        ``(R,)`` the clearance floor times the chord (data units).
+    ends : tuple of Tensor
+        ``(R, n)`` each: the first and last constraint values. A ball that holds one within 1.2 of
+        its radius is left out (a path pinned there could not leave it in time).
+
+    Returns
+    -------
+    radius, kept : Tensor
+        ``(R, P)``: the ball's radius plus the floor; bool.
+    """
+    n = crossings.shape[1] - 1
+    rad = crossings[:, n][None] + floor_length[:, None]
+    keep = rad > 0
+    for v in ends:
+        keep = keep & ((v[:, None] - crossings[:, :n]).norm(dim=-1) > 1.2 * rad)
+    return rad, keep
+
+
+def _unit_away(ref: Tensor, m: Tensor, scale: Tensor) -> Tensor:
+    """``(R, K, T, n)`` unit directions from the repellers ``m`` to the reference ``ref (R, T, n)`` (to push a
+    point that sits exactly on a repeller), ``e_0`` where the two coincide (within ``1e-12 scale (R,)``)."""
+    d = ref[:, None] - m
     dn = row_norm(d)[..., None]
     e0 = torch.zeros_like(d)
     e0[..., 0] = 1.0
-    fc = torch.where(dn > 1e-12 * L[:, None, None, None], d / dn.clamp_min(1e-300), e0)
-    return (torch.cat([m, mc], 1), torch.cat([r, rc], 1), torch.cat([mask, keep[..., None] & (rc > 0) & free], 1),
-            torch.cat([fb, fc], 1))
+    return torch.where(dn > 1e-12 * scale[:, None, None, None], d / dn.clamp_min(1e-300), e0)
 
 
 def _mode_rows(problem: Problem, sol: Solution, demos: bool) -> tuple[Tensor, Tensor, Tensor]:
@@ -321,12 +350,8 @@ def _repellers(problem: Problem, R: int, demos: bool) -> Tensor:
 def _push_directions(problem: Problem, ref: Tensor, demos: bool) -> Tensor:
     """``(R, K, T, n)`` unit directions from each repeller to the reference (to push a point that sits
     exactly on a repeller), ``e_0`` where the two coincide."""
-    fb = ref[:, None] - _repellers(problem, ref.shape[0], demos)
-    fb_n = row_norm(fb)[..., None]
     extent = (ref.amax(1) - ref.amin(1)).norm(dim=-1).clamp_min(1e-300)
-    e0 = torch.zeros_like(fb)
-    e0[..., 0] = 1.0
-    return torch.where(fb_n > 1e-12 * extent[:, None, None, None], fb / fb_n.clamp_min(1e-300), e0)
+    return _unit_away(ref, _repellers(problem, ref.shape[0], demos), extent)
 
 
 def _bound(cons: Constraints, ref: Tensor, mf: Tensor, L: Tensor, bound: float) -> tuple[Tensor, Tensor]:

@@ -51,9 +51,9 @@ from lerobot.processor import DeviceProcessorStep, PolicyProcessorPipeline
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 import tlfsd_torch.envs as _tlfsd_envs
+from tlfsd_torch.envs import scene_kwargs
 
-__all__ = ["TLFSDPointReach2DEnv", "TLFSDPointReach3DEnv", "TLFSDUR5eReachEnv", "register_gym_ids", "scene_kwargs",
-           "NAMESPACE"]
+__all__ = ["TLFSDPointReach2DEnv", "TLFSDPointReach3DEnv", "TLFSDUR5eReachEnv", "register_gym_ids", "NAMESPACE"]
 
 NAMESPACE = "lerobot_env_tlfsd"
 OBS_PHASE = "observation.phase"
@@ -98,43 +98,10 @@ def register_gym_ids() -> tuple[str, ...]:
     return tuple(ids)
 
 
-def scene_kwargs(scene: str) -> dict[str, Any]:
-    """``PointReachEnv`` keyword arguments for a generated dataset's scene (``tlfsd_task.json``).
-
-    The hidden box, the goal, the start ball (centre the novel starts' mean, radius their largest
-    distance from it), and the env's default speed limit (0.25) and goal tolerance (0.02) per unit
-    of the scene's start-goal distance ``scale_m``.
-    """
-    import json
-    from pathlib import Path
-
-    import numpy as np
-
-    from tlfsd_torch.errors import InputError
-    from tlfsd_torch.geometry import Box
-
-    path = Path(scene)
-    path = path / "tlfsd_task.json" if path.is_dir() else path
-    if not path.is_file():
-        raise InputError(f"--env.scene: no scene file at {path} (give a generated dataset folder or its "
-                         "tlfsd_task.json)")
-    meta = json.loads(path.read_text())
-    try:
-        box, starts = meta["obstacle_box"], np.asarray(meta["novel_starts"], dtype=np.float64)
-        goal, scale = np.asarray(meta["goal"], dtype=np.float64), float(meta["scale_m"])
-    except KeyError as e:
-        raise InputError(f"--env.scene: {path} lacks {e} (not a scene of the project's generators)") from None
-    centre = starts.mean(0)
-    return {"obstacle": Box(np.asarray(box["center"]), np.asarray(box["half_extents"]), np.asarray(box["rotation"])),
-            "start_center": centre, "goal": goal,
-            "start_radius": float(np.linalg.norm(starts - centre, axis=-1).max()),
-            "max_step": 0.25 * scale, "goal_tolerance": 0.02 * scale}
-
-
-def _features(n: int, extra: dict[str, int] | None = None, goal: int | None = None) -> dict[str, PolicyFeature]:
+def _features(n: int, extra: dict[str, int] | None = None) -> dict[str, PolicyFeature]:
     f = {ACTION: PolicyFeature(FeatureType.ACTION, (n,)), "agent_pos": PolicyFeature(FeatureType.STATE, (n,)),
          "phase": PolicyFeature(FeatureType.STATE, (1,)),
-         "environment_state": PolicyFeature(FeatureType.ENV, ((n if goal is None else goal) + 1,))}
+         "environment_state": PolicyFeature(FeatureType.ENV, (n + 1,))}
     for k, m in (extra or {}).items():
         f[k] = PolicyFeature(FeatureType.STATE, (m,))
     return f
