@@ -97,14 +97,22 @@ def test_per_demo_weights_relative_regulariser():
 
 
 def test_sets_are_fitted_independently_of_order():
-    """No chunking or cross-talk: a permuted list of sets gives every set the same mixture, exactly."""
+    """No chunking or cross-talk: a permuted list of sets gives every set the same mixture.
+
+    Discrete fields exactly; floating ones to 1e-14 relative: torch 2.14.1's batched kernels may
+    round a set's covariance differently by one ulp at another batch position (seen here), while
+    any cross-talk between sets would change it at the data's scale."""
     sets, t = demo_sets(sizes=(3, 1, 5, 2, 4))
     perm = [3, 0, 4, 2, 1]
     a = fit_trajectory_gmm(sets, t, n_components="bic")
     b = fit_trajectory_gmm([sets[i] for i in perm], t, n_components="bic")
     for j, i in enumerate(perm):
         for f in FIELDS:
-            assert torch.equal(getattr(b, f)[j], getattr(a, f)[i]), (f, i)
+            x, y = getattr(b, f)[j], getattr(a, f)[i]
+            if x.is_floating_point():
+                torch.testing.assert_close(x, y, rtol=1e-14, atol=1e-14 * float(y.abs().max()), msg=f"{f} {i}")
+            else:
+                assert torch.equal(x, y), (f, i)
 
 
 def test_rotation_equivariance_of_isotropic_reference():

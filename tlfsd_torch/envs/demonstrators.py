@@ -72,7 +72,7 @@ def _window(s: np.ndarray, c: float, w: float) -> np.ndarray:
     return np.sin(np.pi * x) ** 2
 
 
-def _time_warp(rng: np.random.Generator, T: int) -> np.ndarray:
+def time_warp(rng: np.random.Generator, T: int) -> np.ndarray:
     """Path phase at ``T`` uniform times: a monotone map [0, 1] -> [0, 1] with both ends fixed."""
     tau = np.linspace(0.0, 1.0, T)
     minjerk = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
@@ -87,7 +87,7 @@ def _time_warp(rng: np.random.Generator, T: int) -> np.ndarray:
     return beta * minjerk + (1.0 - beta) * r
 
 
-def _tremor(rng: np.random.Generator, s: np.ndarray, d: int, sigma: float) -> np.ndarray:
+def tremor(rng: np.random.Generator, s: np.ndarray, d: int, sigma: float) -> np.ndarray:
     """Smooth noise over phase ``s (T,)``, zero at both ends, about ``sigma`` in size, ``(T, d)``."""
     f = rng.uniform(0.5, 3.0, size=(3, d))
     ph = rng.uniform(0.0, 2.0 * np.pi, size=(3, d))
@@ -158,7 +158,7 @@ class ScriptedDemonstrator:
         else:
             amp = off + half * rng.uniform(*self.through_excursion)
         T = int(rng.integers(60, 201))
-        s = _time_warp(rng, T)
+        s = time_warp(rng, T)
         start = self.env.cartesian_start(rng)
         goal = self.goal + rng.normal(0.0, 0.15 * self.env.goal_tolerance_cartesian, self.d)
         # where the obstacle is along the chord (phase), and a window wide enough to clear it
@@ -167,7 +167,7 @@ class ScriptedDemonstrator:
         w = rng.uniform(0.36, 0.46)
         X = (1.0 - s)[:, None] * start + s[:, None] * goal
         X = X + (amp * _window(s, c, w))[:, None] * direction
-        X = X + _tremor(rng, s, self.d, self.tremor)
+        X = X + tremor(rng, s, self.d, self.tremor)
         X = X + rng.normal(0.0, 0.05 * self.tremor, X.shape)  # sensor noise
         return X
 

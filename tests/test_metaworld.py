@@ -1,0 +1,156 @@
+"""The MetaWorld adapter (tlfsd_torch.envs.metaworld): seeded layouts, labels, demos, plan following."""
+
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("metaworld")
+mujoco = pytest.importorskip("mujoco")
+
+import torch  # noqa: E402
+
+from tlfsd_torch import TLFSD  # noqa: E402
+from tlfsd_torch.envs import metaworld as mw  # noqa: E402
+from tlfsd_torch.errors import InputError  # noqa: E402
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def reach():
+    return mw.MetaWorldTask("reach-wall-v3")
+
+
+@pytest.fixture(scope="module")
+def reach_demos(reach):
+    return mw.demonstrations(reach, n_successful=3, n_failed=3, seed=1000, demonstrator="expert")
+
+
+def _replay(name, seed, actions):
+    """Replay ``actions`` in a fresh env, judged independently of MetaWorldTask.step/wall_contact:
+    success from the env's info, wall contact by geom *names* of the wall's geoms and the table's."""
+    task = mw.MetaWorldTask(name)
+    task.reset(seed)
+    env = task.env
+    m, d = env.model, env.data
+    wall = {g for g in range(m.ngeom) if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g]) == "wall"}
+    table = {g for g in range(m.ngeom)
+             if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g]) == "tablelink"}
+    ok = touch = False
+    for a in actions:
+        _, _, _, _, info = env.step(np.asarray(a, dtype=np.float32))
+        ok |= bool(info["success"])
+        for i in range(d.ncon):
+            c = d.contact[i]
+            pair = {int(c.geom1), int(c.geom2)}
+            touch |= bool(pair & wall and not pair & table and c.dist < 0)
+    return ok, touch
+
+
+def test_seeded_layouts(reach):
+    a, b, c = reach.reset(3).copy(), reach.reset(3).copy(), reach.reset(4).copy()
+    np.testing.assert_array_equal(a, b)
+    assert np.linalg.norm(a[36:39] - c[36:39]) > 1e-3
+    spec = mw.TASKS["reach-wall-v3"]
+    goal = np.random.default_rng(3).uniform(spec.low, spec.high)[3:]
+    np.testing.assert_allclose(a[36:39], goal)
+
+
+@pytest.mark.parametrize("name", sorted(mw.TASKS))
+def test_reset_space_is_metaworlds(name):
+    """Our copy of each task's reset space holds MetaWorld's own 50 MT1 variants and nearly fills it."""
+    import gymnasium as gym
+
+    spec = mw.TASKS[name]
+    env = gym.make("Meta-World/MT1", env_name=name, seed=0)
+    lays = []
+    for s in range(50):
+        obs, _ = env.reset(seed=s)
+        lays.append(np.r_[obs[4:7], obs[36:39]])
+    lays = np.array(lays)
+    lo, hi = np.array(spec.low), np.array(spec.high)
+    assert np.all(lays >= lo - 5e-3) and np.all(lays <= hi + 5e-3)
+    wide = hi - lo > 0.02   # the (nearly) fixed heights aside, 50 draws span most of each range
+    assert np.all((lays.max(0) - lays.min(0))[wide] > 0.6 * (hi - lo)[wide])
+
+
+def test_demos_are_labelled_as_the_env_says(reach, reach_demos):
+    kinds = set(reach_demos.kinds)
+    assert "expert" in kinds and kinds & {"straight", "careless"}
+    assert sum(reach_demos.labels) == 3 and len(reach_demos) == 6
+    for ep, label in zip(reach_demos.episodes, reach_demos.labels, strict=True):
+        if len(ep.actions) < ep.steps:   # stalled recordings stop early; replay the full episode below
+            continue
+        ok, touch = _replay("reach-wall-v3", ep.seed, ep.actions)
+        assert (ok, touch) == (ep.success, ep.wall_contact)
+        assert label == (ok and not touch)
+
+
+def test_straight_controller_touches_the_wall_on_a_low_goal(reach):
+    low = next(s for s in range(200) if reach.reset(s)[38] < 0.08)
+    ep = reach.run(mw.straight_controller(reach), low, stall=None)
+    assert ep.wall_contact and not ep.label
+    ok, touch = _replay("reach-wall-v3", low, ep.actions)
+    assert touch and not (ok and not touch)
+    assert reach.run(mw.expert_controller(reach), low).label
+
+
+def test_tlfsd_plan_reaches_the_goal(reach, reach_demos):
+    model = TLFSD(resample="time").fit(reach_demos.successful, reach_demos.failed)
+    policy = mw.PlanFollower(model, reach_demos)
+    for seed in (0, 1, 2):
+        ep = reach.run(policy, seed)
+        np.testing.assert_allclose(policy.plan[0], ep.hand[0], atol=1e-9)
+        np.testing.assert_allclose(policy.plan[-1], ep.goal + reach_demos.goal_offset(), atol=1e-9)
+        assert ep.label, f"seed {seed}: success {ep.success}, contact {ep.wall_contact}"
+        # independently: replay, and MetaWorld's tool centre (between the fingers) comes within 5 cm of the goal
+        fresh = mw.MetaWorldTask("reach-wall-v3")
+        fresh.reset(seed)
+        near = []
+        for a in ep.actions:
+            fresh.env.step(a.astype(np.float32))
+            near.append(np.linalg.norm(fresh.env.tcp_center - ep.goal))
+        assert min(near) <= 0.05
+
+
+def test_push_via_points_and_gripper_profile():
+    task = mw.MetaWorldTask("push-wall-v3")
+    demos = mw.demonstrations(task, n_successful=2, n_failed=1, seed=1000, demonstrator="expert")
+    (p_hover, hover), (p_grasp, grasp) = demos.via_points()
+    assert 0 < p_hover < p_grasp < 1
+    assert abs(grasp[2]) < 0.06 and hover[2] > grasp[2] + 0.03   # over the puck, then down to it
+    prof = demos.gripper_profile(201)
+    s = np.linspace(0, 1, 201)
+    assert prof[s < p_hover * 0.5].max() == 0.0 and prof[s > p_grasp].min() > 0.3
+    policy = mw.PlanFollower(TLFSD(resample="time").fit(demos.successful), demos)
+    obs = task.reset(5)
+    c = policy.constraints(obs)
+    assert len(c) == 4
+    np.testing.assert_allclose(c[int(round(p_grasp * 99))], obs[4:7] + grasp)
+
+
+def test_export_round_trip(tmp_path, reach_demos):
+    pytest.importorskip("lerobot")
+    from tlfsd_torch.datasets import load_labelled_episodes
+
+    root = mw.export_metaworld_demos(reach_demos, tmp_path / "ds")
+    back = load_labelled_episodes(root)
+    assert len(back.successful) == 3 and len(back.failed) == 3
+    want = sorted((len(x), bool(lab)) for x, lab in zip(reach_demos.trajectories, reach_demos.labels, strict=True))
+    got = sorted([(len(x), True) for x in back.successful] + [(len(x), False) for x in back.failed])
+    assert got == want
+
+
+def test_bad_arguments(reach, reach_demos):
+    with pytest.raises(InputError, match="unknown MetaWorld task"):
+        mw.MetaWorldTask("reach-v3")
+    with pytest.raises(InputError):
+        mw.demonstrations(reach, n_successful=0)
+    with pytest.raises(InputError):
+        mw.demonstrations(reach, demonstrator="robot")
+    with pytest.raises(InputError):
+        reach.step(np.array([np.nan, 0, 0, 0]))
+    with pytest.raises(InputError):
+        mw.PlanFollower(TLFSD(resample="time").fit(reach_demos.successful), reach_demos, gain=-1.0)

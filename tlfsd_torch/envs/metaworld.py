@@ -1,0 +1,565 @@
+"""MetaWorld's wall tasks as a source of labelled demonstrations and a place to run TLFSD (needs ``metaworld``).
+
+Install with ``pip install 'tlfsd_torch[metaworld]'`` (MetaWorld 3.x with ``mujoco>=3.3,<3.17``:
+newer mujoco breaks MetaWorld's mocap reset).
+
+Tasks: ``reach-wall-v3`` (bring the hand to a goal behind a wall), ``push-wall-v3`` (push the puck
+round the wall to a goal on the table) and ``pick-place-wall-v3`` (lift the puck over the wall).
+The wall is the box x in [-0.02, 0.22] m, y in [0.74, 0.76] m, z in [0, 0.12] m.
+
+What the adapter adds to ``gymnasium.make("Meta-World/MT1", env_name=...)``:
+
+- **Seeded episodes.** MetaWorld's MT1 wrapper draws its object and goal positions from 50 fixed
+  variants with its own generator; :meth:`MetaWorldTask.reset` draws them from the task's own
+  reset space with ``numpy.random.default_rng(seed)``, so a seed is one layout, and any number
+  of distinct layouts exist.
+- **Wall contacts**, read from ``data.contact``: any contact of the wall with something other
+  than the table (the hand, the fingers, the puck).
+- **Labels**: an episode is successful when the env reports success within its 500 steps *and*
+  nothing touched the wall (:attr:`Episode.label`). The benchmark scores policies the same way.
+- **Demonstrators** (:func:`demonstrations`): MetaWorld's scripted expert (successful), and
+  realistic failures: the straight controller (a P-controller at the goal), and a careless expert
+  that clears the wall by a random, too small margin. Every episode is labelled by the env, not by
+  what the demonstrator meant.
+- **A TLFSD policy** (:class:`PlanFollower`): plans the hand path from the observed hand start
+  through the object (a via point at the demonstrated grasp phase, where the task has one) to the
+  goal, and follows it with the P-controller ``a = clip(k (target - hand), -1, 1)``, ``k = 25``,
+  with the demonstrated gripper profile.
+
+>>> task = MetaWorldTask("reach-wall-v3")                                   # doctest: +SKIP
+>>> demos = demonstrations(task, n_successful=5, n_failed=5, seed=1000)     # doctest: +SKIP
+>>> model = TLFSD(resample="time").fit(demos.successful, demos.failed)      # doctest: +SKIP
+>>> task.run(PlanFollower(model, demos), seed=0).label                      # doctest: +SKIP
+True
+
+Units: metres (MetaWorld's world frame) and env steps (``frame_skip = 5`` physics steps of 2.5 ms:
+12.5 ms, so 80 steps a second; exported datasets say ``fps = 80``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from .demonstrators import LabelledDemos
+
+__all__ = ["TASKS", "MetaWorldTask", "Episode", "MetaWorldDemos", "demonstrations", "PlanFollower",
+           "expert_controller", "straight_controller", "careless_expert", "export_metaworld_demos", "WALL_BOX",
+           "bc_features", "behaviour_cloning_pairs"]
+
+#: the wall box ``(low, high)`` in metres, the same in every wall task
+WALL_BOX = (np.array([-0.02, 0.74, 0.0]), np.array([0.22, 0.76, 0.12]))
+
+#: a controller maps ``(observation (39,), step)`` to an action ``(4,)``: hand motion in [-1, 1]
+#: (times 1 cm of mocap motion per step) and the gripper effort
+Controller = Callable[[np.ndarray, int], np.ndarray]
+
+GAIN = 25.0  # the P-controller's gain: 11 mm mean tracking error, < 5 mm at the goal
+
+
+@dataclass(frozen=True)
+class _Spec:
+    expert: str          # class name in metaworld.policies
+    via_object: bool     # the hand must visit the object on its way (a via point at the grasp phase)
+    low: tuple           # the task's reset space (object xyz, goal xyz), MetaWorld 3.1's values
+    high: tuple
+
+
+_OBJ_LOW, _OBJ_HIGH = (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015)
+TASKS: dict[str, _Spec] = {
+    "reach-wall-v3": _Spec("SawyerReachWallV3Policy", False, _OBJ_LOW + (-0.05, 0.85, 0.05),
+                           _OBJ_HIGH + (0.05, 0.9, 0.3)),
+    "push-wall-v3": _Spec("SawyerPushWallV3Policy", True, _OBJ_LOW + (-0.05, 0.85, 0.01),
+                          _OBJ_HIGH + (0.05, 0.9, 0.02)),
+    "pick-place-wall-v3": _Spec("SawyerPickPlaceWallV3Policy", True, _OBJ_LOW + (-0.05, 0.85, 0.05),
+                                _OBJ_HIGH + (0.05, 0.9, 0.3)),
+}
+
+
+def _import_metaworld():
+    try:
+        import gymnasium as gym
+        import metaworld  # noqa: F401  (registers the Meta-World/* ids)
+        import mujoco
+    except ImportError as e:  # pragma: no cover - depends on the extra
+        raise ImportError("the MetaWorld adapter needs metaworld and mujoco<3.17: "
+                          "pip install 'tlfsd_torch[metaworld]'") from e
+    return gym, mujoco
+
+
+@dataclass
+class Episode:
+    """One rollout of a controller in a :class:`MetaWorldTask`.
+
+    Attributes
+    ----------
+    hand : ndarray ``(T + 1, 3)``
+        Hand positions (MetaWorld's ``obs[0:3]``, the end effector), metres, from the reset to the
+        last recorded step. MetaWorld judges reaching by the tool centre between the fingers, a
+        few centimetres below.
+    obj : ndarray ``(T + 1, 3)``
+        Object positions.
+    gripper : ndarray ``(T,)``
+        Gripper effort sent at each step.
+    goal : ndarray ``(3,)``
+    success : bool
+        The env reported success within the episode.
+    wall_contact : bool
+        Something other than the table touched the wall.
+    steps : int
+        Steps run (the recording may stop earlier, see :meth:`MetaWorldTask.run`).
+    seed : int
+    observations : ndarray ``(T + 1, 39)``
+        MetaWorld's observations at the recorded steps.
+    actions : ndarray ``(T, 4)``
+        The actions sent (after clipping to [-1, 1]).
+    """
+
+    hand: np.ndarray
+    obj: np.ndarray
+    gripper: np.ndarray
+    goal: np.ndarray
+    success: bool
+    wall_contact: bool
+    steps: int
+    seed: int
+    observations: np.ndarray
+    actions: np.ndarray
+
+    @property
+    def label(self) -> bool:
+        """Successful: the env's success and no wall contact."""
+        return bool(self.success and not self.wall_contact)
+
+
+class MetaWorldTask:
+    """One MetaWorld wall task with seeded layouts, wall-contact detection and labelled rollouts.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`TASKS`.
+    max_steps : int
+        Episode length (MetaWorld's own is 500).
+    """
+
+    def __init__(self, name: str = "reach-wall-v3", *, max_steps: int = 500):
+        if name not in TASKS:
+            raise InputError(f"unknown MetaWorld task {name!r}; choose one of {sorted(TASKS)}")
+        if not isinstance(max_steps, int) or not 1 <= max_steps <= 500:
+            raise InputError(f"max_steps must be an int in [1, 500], got {max_steps!r}")
+        gym, mujoco = _import_metaworld()
+        self.name, self.spec, self.max_steps = name, TASKS[name], max_steps
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self.gym_env = gym.make("Meta-World/MT1", env_name=name, seed=0)
+            self.gym_env.reset(seed=0)  # MetaWorld wants a task set once before it steps
+        self.env = self.gym_env.unwrapped
+        m = self.env.model
+        body = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
+        self._wall, self._table = body("wall"), body("tablelink")
+        self._geom_body = np.asarray(m.geom_bodyid)
+        self.obs: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ env
+    def reset(self, seed: int) -> np.ndarray:
+        """Reset to the layout of ``seed`` (object and goal drawn from the task's reset space).
+
+        Returns
+        -------
+        ndarray ``(39,)``
+            MetaWorld's observation: ``[0:3]`` hand, ``[3]`` gripper opening, ``[4:7]`` object,
+            ``[36:39]`` goal.
+        """
+        import pickle
+
+        from metaworld.types import Task
+
+        rand_vec = np.random.default_rng(int(seed)).uniform(self.spec.low, self.spec.high)
+        # MetaWorld's public way to fix a layout: a Task whose data is its pickled dict (MetaWorld's
+        # own format; nothing of ours is pickled or saved)
+        data = {"env_cls": type(self.env), "rand_vec": rand_vec, "partially_observable": False}
+        self.env.set_task(Task(env_name=self.name, data=pickle.dumps(data)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _ = self.env.reset()
+        self.obs = np.asarray(obs, dtype=np.float64)
+        return self.obs
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        """One env step. Returns ``(observation (39,), success, wall_contact)``."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"action must be finite, got {action!r}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _, _, _, info = self.env.step(a.astype(np.float32))
+        self.obs = np.asarray(obs, dtype=np.float64)
+        return self.obs, bool(info["success"]), self.wall_contact()
+
+    def wall_contact(self) -> bool:
+        """Whether anything but the table touches the wall now (penetrating contacts in ``data.contact``)."""
+        d = self.env.data
+        n = int(d.ncon)
+        if n == 0:
+            return False
+        c = d.contact
+        b1, b2 = self._geom_body[c.geom1[:n]], self._geom_body[c.geom2[:n]]
+        wall = (b1 == self._wall) | (b2 == self._wall)
+        table = (b1 == self._table) | (b2 == self._table)
+        return bool(np.any(wall & ~table & (c.dist[:n] < 0)))
+
+    def run(self, controller: Controller | Any, seed: int, *, settle: int = 5, stall: int | None = 20) -> Episode:
+        """Roll ``controller`` out from the layout of ``seed`` and label it.
+
+        The episode runs until ``settle`` steps after the first success, or ``max_steps``. The
+        recording stops there, or earlier when the hand has stalled (moved under 1 mm in
+        ``stall`` steps) before success; the label always looks at the whole episode.
+
+        ``controller`` is a callable ``(obs, step) -> action``, or an object with ``reset(obs)``
+        and ``act(obs, step)`` (:class:`PlanFollower`).
+        """
+        obs = self.reset(seed)
+        act = controller
+        if hasattr(controller, "act"):
+            controller.reset(obs)
+            act = controller.act
+        observations, actions = [obs.copy()], []
+        goal = obs[36:39].copy()
+        contact, first, recording = False, None, True
+        k = 0
+        for k in range(self.max_steps):
+            a = np.clip(np.asarray(act(obs, k), dtype=np.float64).reshape(4), -1.0, 1.0)
+            obs, ok, touch = self.step(a)
+            contact |= touch
+            if recording:
+                observations.append(obs.copy())
+                actions.append(a)
+            if ok and first is None:
+                first = k
+            if first is not None and k >= first + settle:
+                break
+            if (recording and stall is not None and first is None and len(observations) > stall
+                    and np.linalg.norm(observations[-1][0:3] - observations[-1 - stall][0:3]) < 1e-3):
+                recording = False
+        O, A = np.array(observations), np.array(actions).reshape(-1, 4)
+        return Episode(O[:, 0:3], O[:, 4:7], A[:, 3], goal, first is not None, bool(contact), k + 1, int(seed), O, A)
+
+
+# ---------------------------------------------------------------------------------------------- controllers
+def _expert(task: MetaWorldTask):
+    import metaworld.policies as P
+
+    return getattr(P, task.spec.expert)()
+
+
+def expert_controller(task: MetaWorldTask) -> Controller:
+    """MetaWorld's scripted expert for the task (``metaworld.policies``) as a controller."""
+    return _quiet(_expert(task))
+
+
+def _quiet(expert: Any) -> Controller:
+    """The scripted expert as a controller, without its per-step warning about its own gain."""
+    def act(obs: np.ndarray, k: int) -> np.ndarray:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return np.asarray(expert.get_action(obs), dtype=np.float64)
+    return act
+
+
+def straight_controller(task: MetaWorldTask, gain: float = GAIN) -> Controller:
+    """The straight controller: the expert until the object is held (where there is one), then
+    ``clip(gain (goal - hand), -1, 1)``: straight at the goal, through the wall if it is in the way."""
+    expert = _quiet(_expert(task)) if task.spec.via_object else None
+    state = {"held": False}
+
+    def act(obs: np.ndarray, k: int) -> np.ndarray:
+        hand, goal = obs[0:3], obs[36:39]
+        if expert is None:
+            return np.r_[np.clip(gain * (goal - hand), -1, 1), 0.0]
+        if k == 0:
+            state["held"] = False
+        a = expert(obs, k)
+        held = state["held"] or (a[3] > 0 and np.linalg.norm(hand[:2] - obs[4:6]) < 0.02
+                                 and abs(hand[2] - obs[6]) < 0.04)
+        state["held"] = held
+        if not held:
+            return a
+        target = goal + (hand - obs[4:7])  # carry the object straight at the goal
+        return np.r_[np.clip(gain * (target - hand), -1, 1), a[3]]
+
+    return act
+
+
+def careless_expert(task: MetaWorldTask, clearance: float, gain: float = 10.0) -> Controller:
+    """An expert that goes over (reach, pick-place) or round (push) the wall with a ``clearance``
+    (metres) it chose too small: it keeps its hand (or the object) ``clearance`` above the wall's
+    top, or that far past the wall's end, instead of the scripted expert's margin.
+
+    Its runs succeed or touch the wall depending on the layout; :func:`demonstrations` labels them.
+    """
+    lo, hi = WALL_BOX
+    expert = _quiet(_expert(task))
+    name = task.name
+
+    def act(obs: np.ndarray, k: int) -> np.ndarray:
+        hand, objp, goal = obs[0:3], obs[4:7], obs[36:39]
+        a = expert(obs, k)
+        if name == "reach-wall-v3":
+            near = lo[0] - 0.08 <= hand[0] <= hi[0] + 0.08 and hand[1] <= hi[1] + 0.04
+            target = goal.copy()
+            if near and hand[1] < hi[1] + 0.02:
+                target[2] = max(goal[2], hi[2] + clearance)
+            return np.r_[np.clip(gain * (target - hand), -1, 1), 0.0]
+        held = a[3] > 0 and np.linalg.norm(hand[:2] - objp[:2]) < 0.02 and abs(hand[2] - objp[2]) < 0.04
+        if not held or objp[1] > hi[1] + 0.02:
+            return a
+        offset = hand - objp
+        if name == "push-wall-v3":   # round the wall's low-x end with the object
+            if objp[1] < lo[1] - 0.01 and objp[0] > lo[0] - clearance:
+                target = np.array([lo[0] - clearance - 0.005, objp[1], objp[2]])
+            else:
+                target = np.array([min(objp[0], lo[0] - clearance), goal[1], objp[2]])
+        else:                        # pick-place: over the wall's top with the object
+            target = np.array([goal[0], goal[1], max(goal[2], hi[2] + clearance)])
+            if objp[2] < hi[2] + clearance - 0.01:
+                target = np.array([objp[0], objp[1], hi[2] + clearance])
+        return np.r_[np.clip(gain * (target + offset - hand), -1, 1), a[3]]
+
+    return act
+
+
+# ---------------------------------------------------------------------------------------------- demonstrations
+@dataclass
+class MetaWorldDemos(LabelledDemos):
+    """Labelled MetaWorld episodes: ``trajectories`` are the hand paths ``(T_i + 1, 3)``.
+
+    Extra attributes: ``episodes`` (the :class:`Episode` of each), and :meth:`gripper_profile` /
+    :meth:`via_points` for :class:`PlanFollower`.
+    """
+
+    episodes: list[Episode] = field(default_factory=list)
+    task: str = ""
+
+    def add(self, ep: Episode, kind: str) -> None:
+        self.trajectories.append(ep.hand)
+        self.cartesian.append(ep.hand)
+        self.labels.append(ep.label)
+        self.kinds.append(kind)
+        self.episodes.append(ep)
+
+    def successful_episodes(self) -> list[Episode]:
+        """The episodes labelled successful (at least one, else :class:`InputError`)."""
+        eps = [e for e in self.episodes if e.label]
+        if not eps:
+            raise InputError("no successful demonstration: the plan follower needs at least one")
+        return eps
+
+    def mean_steps(self) -> float:
+        """Mean number of steps of the successful demonstrations."""
+        return float(np.mean([len(e.gripper) for e in self.successful_episodes()]))
+
+    def _events(self, e: Episode) -> tuple[int, int]:
+        """The hover and grasp steps of a demo (see :meth:`via_points`)."""
+        # the object settles onto the table over the first steps (by ~4 mm): it has moved when it
+        # has slid 3 mm, or risen 5 mm above where it rests
+        rest = np.median(e.obj[:10, 2])
+        slid = np.linalg.norm(e.obj[:, :2] - e.obj[0, :2], axis=1) > 3e-3
+        moved = np.flatnonzero(slid | (e.obj[:, 2] > rest + 5e-3))
+        if moved.size == 0:
+            raise InputError("a successful demonstration never moves the object; the task has no via point")
+        grasp = max(int(moved[0]) - 1, 2)  # the last step before the object moves
+        away = np.flatnonzero(np.linalg.norm(e.hand[:grasp, :2] - e.obj[1, :2], axis=1) > 0.02)
+        hover = min(int(away[-1]) + 1 if away.size else 1, grasp - 1)
+        return hover, grasp
+
+    def _phases(self) -> tuple[list[Episode], np.ndarray, np.ndarray]:
+        """Successful episodes, their event phases ``(M, E)`` and the mean ``(E,)`` (E = 0 or 2)."""
+        eps = self.successful_episodes()
+        if not TASKS[self.task].via_object:
+            return eps, np.zeros((len(eps), 0)), np.zeros(0)
+        ph = np.array([[i / len(e.gripper) for i in self._events(e)] for e in eps])
+        return eps, ph, ph.mean(axis=0)
+
+    def via_points(self) -> list[tuple[float, np.ndarray]]:
+        """Where the successful demos take the object, as ``[(phase, offset (3,)), ...]``.
+
+        Two events per demo: the hand arriving over the object (from this step on it stays within
+        2 cm of it in x-y) and the grasp (the last step before the object has moved 3 mm). Phase =
+        step / steps, averaged over the demos; offset = hand minus the object's start, averaged.
+        Empty for a task without an object to take.
+        """
+        eps, ph, mean = self._phases()
+        offsets = [np.mean([e.hand[self._events(e)[j]] - e.obj[0] for e in eps], axis=0) for j in range(mean.size)]
+        return [(float(mean[j]), offsets[j]) for j in range(mean.size)]
+
+    def gripper_profile(self, n: int = 201) -> np.ndarray:
+        """Mean gripper effort of the successful demos over ``n`` uniform phases, ``(n,)``.
+
+        Each demo's time is warped piecewise linearly so that its hover and grasp fall on their
+        mean phases before averaging: the mean then closes where every demo does, relative to
+        the grasp, instead of smearing the closing over the spread of grasp times.
+        """
+        eps, ph, mean = self._phases()
+        s = np.linspace(0.0, 1.0, n)
+        rows = []
+        for e, p in zip(eps, ph, strict=True):
+            own = np.interp(s, np.r_[0.0, mean, 1.0], np.r_[0.0, p, 1.0])  # mean phase -> this demo's phase
+            rows.append(np.interp(own, np.linspace(0.0, 1.0, len(e.gripper)), e.gripper))
+        return np.mean(rows, axis=0)
+
+    def goal_offset(self) -> np.ndarray:
+        """Mean final hand-minus-goal offset of the successful demos ``(3,)`` (zero-ish for reaching)."""
+        return np.mean([e.hand[-1] - e.goal for e in self.successful_episodes()], axis=0)
+
+
+def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5, *, seed: int = 1000,
+                   demonstrator: str = "careful", margin: tuple[float, float] = (0.0, 0.06),
+                   max_tries: int = 300) -> MetaWorldDemos:
+    """Labelled demonstrations, every one labelled by the env (:attr:`Episode.label`).
+
+    Layout seeds count up from ``seed`` (keep them apart from the evaluation seeds). Attempts are
+    kept while their label's quota (``n_successful`` / ``n_failed``) is open.
+
+    Parameters
+    ----------
+    demonstrator : {"careful", "expert"}
+        ``"careful"``: a person's demonstrations: the expert's route with a margin over (or past)
+        the wall drawn uniformly from ``margin`` (metres) for each attempt (:func:`careless_expert`);
+        the runs with too small a margin touch the wall and are the failed ones, and every third
+        attempt is the straight controller. ``"expert"``: MetaWorld's scripted expert for the
+        successful set (its margin is about 13 cm), the straight controller and the careless expert
+        for the failed one.
+    """
+    if n_successful < 1 or n_failed < 0:
+        raise InputError(f"need n_successful >= 1 and n_failed >= 0, got {n_successful}, {n_failed}")
+    if demonstrator not in ("careful", "expert"):
+        raise InputError(f"demonstrator must be 'careful' or 'expert', got {demonstrator!r}")
+    rng = np.random.default_rng(seed)
+    demos = MetaWorldDemos(task=task.name)
+    expert = _expert(task)
+    need = lambda ok: (sum(demos.labels) < n_successful) if ok else (len(demos) - sum(demos.labels) < n_failed)
+    for attempt in range(max_tries):
+        if not need(True) and not need(False):
+            break
+        if demonstrator == "expert" and need(True):
+            kind, ctrl = "expert", _quiet(expert)
+        elif attempt % 3 == 2:
+            kind, ctrl = "straight", straight_controller(task)
+        else:
+            kind, ctrl = "careless", careless_expert(task, float(rng.uniform(*margin)))
+        ep = task.run(ctrl, seed + attempt)
+        if need(ep.label):
+            demos.add(ep, kind)
+    if need(True) or need(False):
+        raise RuntimeError(f"{task.name}: got {sum(demos.labels)} successful and {len(demos) - sum(demos.labels)} "
+                           f"failed demonstrations in {max_tries} tries")
+    return demos
+
+
+def export_metaworld_demos(demos: MetaWorldDemos, root: str | Path, repo_id: str = "tlfsd_torch/metaworld",
+                           **kw: Any) -> Path:
+    """Write the hand paths and labels as a LeRobot v3.0 dataset (:func:`export_demonstrations`).
+
+    ``observation.state`` = the hand path (metres), ``next.success`` = the label; the task string
+    names the task and the demonstrator (``"push-wall-v3: expert"``). Needs ``lerobot``.
+    """
+    from .demonstrators import export_demonstrations
+
+    kw.setdefault("tasks", [f"{demos.task}: {k}" for k in demos.kinds])
+    kw.setdefault("names", ["hand_x", "hand_y", "hand_z"])
+    kw.setdefault("robot_type", "sawyer")
+    return export_demonstrations(demos, root, repo_id, fps=kw.pop("fps", 80), **kw)
+
+
+def bc_features(obs: np.ndarray) -> np.ndarray:
+    """What a behaviour-cloning policy sees: hand, gripper opening, object, goal, ``(..., 10)``."""
+    return np.concatenate([obs[..., 0:7], obs[..., 36:39]], axis=-1)
+
+
+def behaviour_cloning_pairs(demos: MetaWorldDemos) -> tuple[np.ndarray, np.ndarray]:
+    """(features ``(N, 10)``, actions ``(N, 4)``) of every step of the successful demos."""
+    eps = demos.successful_episodes()
+    X = np.concatenate([bc_features(e.observations[:-1]) for e in eps])
+    Y = np.concatenate([e.actions for e in eps])
+    return X, Y
+
+
+# ---------------------------------------------------------------------------------------------- policy
+class PlanFollower:
+    """A planner (TLFSD, or anything with ``reproduce(constraints)`` and ``n_points``) as a MetaWorld policy.
+
+    On ``reset(obs)`` it plans the hand path ``{0: hand, i_hover: object + offset, i_grasp: object +
+    offset, -1: goal + offset}`` (via points only where the task has an object to take; offsets and
+    phases from the successful demos, :meth:`MetaWorldDemos.via_points`). ``act`` sends
+    ``clip(gain (plan(phase) - hand), -1, 1)`` and the demonstrated gripper effort at ``phase``.
+
+    The phase advances by ``1 / horizon`` per step, slowed by ``1 / (1 + (e / tol)^2)`` where ``e``
+    is the distance from the hand to the current target (phase stopping, as for DMPs): a hand that
+    lags does not get ahead of its gripper profile, and a grasp waits for the hand to arrive.
+
+    Parameters
+    ----------
+    model : TLFSD or planner
+        Fitted on the hand paths with ``resample="time"`` (the plan is played back in time).
+    demos : MetaWorldDemos
+        Where the gripper profile, via points, goal offset and horizon come from.
+    horizon : int, optional
+        Steps to play the plan over at full speed; default the successful demos' mean length.
+    gain : float
+        The P-controller's gain (action per metre).
+    tol : float or None
+        Tracking error (metres) at which the phase runs at half speed; None: plain time playback.
+    """
+
+    def __init__(self, model: Any, demos: MetaWorldDemos, *, horizon: int | None = None, gain: float = GAIN,
+                 tol: float | None = None):
+        self.model = model
+        self.T = int(model.n_points)
+        self.horizon = int(horizon) if horizon is not None else max(1, round(demos.mean_steps()))
+        self.gain, self.tol = float(gain), (None if tol is None else float(tol))
+        if self.horizon < 1 or self.gain <= 0 or (self.tol is not None and self.tol <= 0):
+            raise InputError(f"horizon, gain and tol must be positive, got {horizon!r}, {gain!r}, {tol!r}")
+        self.profile = demos.gripper_profile()
+        self.via = demos.via_points() if TASKS[demos.task].via_object else []
+        self.goal_offset = demos.goal_offset()
+        self.plan: np.ndarray | None = None
+        self.phase = 0.0
+
+    def constraints(self, obs: np.ndarray) -> dict[int, np.ndarray]:
+        """The plan's constraints ``{index: point (3,)}`` from a reset observation ``(39,)``."""
+        c = {0: obs[0:3].copy(), -1: obs[36:39] + self.goal_offset}
+        for phase, offset in self.via:
+            i = min(max(int(round(phase * (self.T - 1))), 1), self.T - 2)
+            c[i] = obs[4:7] + offset
+        return c
+
+    def reset(self, obs: np.ndarray) -> None:
+        X = self.model.reproduce(self.constraints(np.asarray(obs, dtype=np.float64)))
+        self.plan = X.detach().cpu().numpy() if hasattr(X, "detach") else np.asarray(X)
+        if not np.all(np.isfinite(self.plan)):
+            raise RuntimeError("the planner returned a non-finite plan")
+        self.phase = 0.0
+
+    def target(self, phase: float) -> np.ndarray:
+        """The plan at ``phase`` in [0, 1], ``(3,)`` (linear interpolation between plan points)."""
+        s = min(max(phase, 0.0), 1.0) * (self.T - 1)
+        i = min(int(s), self.T - 2)
+        w = s - i
+        return (1 - w) * self.plan[i] + w * self.plan[i + 1]
+
+    def act(self, obs: np.ndarray, k: int) -> np.ndarray:
+        if self.plan is None:
+            raise RuntimeError("call reset(obs) before act")
+        hand = obs[0:3]
+        err = float(np.linalg.norm(self.target(self.phase) - hand))
+        slow = 1.0 if self.tol is None else 1.0 + (err / self.tol) ** 2
+        self.phase = min(self.phase + 1.0 / (self.horizon * slow), 1.0)
+        grip = float(np.interp(self.phase, np.linspace(0, 1, len(self.profile)), self.profile))
+        return np.r_[np.clip(self.gain * (self.target(self.phase) - hand), -1, 1), grip]
