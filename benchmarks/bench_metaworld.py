@@ -60,12 +60,13 @@ def _bc(X: np.ndarray, Y: np.ndarray) -> MLPPolicy:
     return MLPPolicy(seed=0).fit(X, Y)
 
 
-def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int) -> tuple[Any, Any, dict]:
+def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int, demonstrator: str = "expert"
+                    ) -> tuple[Any, Any, dict]:
     """The task, its demos, and a controller factory per method."""
     from tlfsd_torch.envs import metaworld as mw
 
     task = mw.MetaWorldTask(name)
-    demos = mw.demonstrations(task, n_s, n_f, seed=demo_seed, demonstrator="expert")
+    demos = mw.demonstrations(task, n_s, n_f, seed=demo_seed, demonstrator=demonstrator)
     full = TLFSD(resample="time").fit(demos.successful, demos.failed)
     so = TLFSD(resample="time").fit(demos.successful)
     X, Y = mw.behaviour_cloning_pairs(demos)
@@ -100,6 +101,18 @@ def setup_maze(n_s: int, n_f: int, demo_seed: int) -> tuple[Any, Any, dict]:
     }
 
 
+def _export(name: str, demos: Any, root: Path) -> None:
+    """The task's demos as a LeRobot dataset at the env's own rate (MetaWorld 80 Hz, PointMaze 100 Hz)."""
+    from tlfsd_torch.envs.demonstrators import export_demonstrations
+    from tlfsd_torch.envs.metaworld import export_metaworld_demos
+
+    if name == MAZE:
+        export_demonstrations(demos, root, f"tlfsd_torch/{name}", fps=100, overwrite=True,
+                              tasks=[f"{name}: {k}" for k in demos.kinds], names=["x", "y"])
+    else:
+        export_metaworld_demos(demos, root, f"tlfsd_torch/{name}", overwrite=True)
+
+
 def evaluate(task: Any, make: Any, episodes: int) -> dict:
     """Run ``make()`` (a fresh controller) on seeds ``0 .. episodes-1``; rates and wall time."""
     t0 = time.perf_counter()
@@ -117,6 +130,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--successful", type=int, default=5, help="successful demos per task")
     ap.add_argument("--failed", type=int, default=5, help="failed demos per task")
     ap.add_argument("--demo-seed", type=int, default=1000)
+    ap.add_argument("--demonstrator", choices=("expert", "careful"), default="expert",
+                    help="MetaWorld's successful demos: the scripted expert, or a careful person "
+                         "(the expert's route with a 0-6 cm margin; see metaworld.demonstrations)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--details", type=Path, default=None)
     ap.add_argument("--export", type=Path, default=None,
@@ -136,15 +152,12 @@ def main(argv: list[str] | None = None) -> dict:
         if name == MAZE:
             task, demos, makers = setup_maze(args.successful, args.failed, args.demo_seed)
         elif name in METAWORLD:
-            task, demos, makers = setup_metaworld(name, args.successful, args.failed, args.demo_seed)
+            task, demos, makers = setup_metaworld(name, args.successful, args.failed, args.demo_seed, args.demonstrator)
         else:
             raise SystemExit(f"unknown task {name!r}")
         setup_s = time.perf_counter() - t0
         if args.export is not None:
-            from tlfsd_torch.envs.demonstrators import export_demonstrations
-
-            export_demonstrations(demos, args.export / name, f"tlfsd_torch/{name}", overwrite=True,
-                                  tasks=[f"{name}: {k}" for k in demos.kinds])
+            _export(name, demos, args.export / name)
         n_s = sum(demos.labels)
         details[name] = {"demos": {"successful": n_s, "failed": len(demos) - n_s, "kinds": list(demos.kinds)},
                          "setup_s": setup_s, "methods": {}}

@@ -69,6 +69,9 @@ def draw(res: dict, name: str, ax3, ax2, dims: tuple[int, int]) -> None:
     ax3.view_init(elev=22, azim=-60)
     ax2.set(xlabel=f"{names[dims[0]]} (m)", ylabel=f"{names[dims[1]]} (m)",
             title=f"{name}: {'side view' if dims == (1, 2) else 'view from above'}")
+    if dims == (1, 2):
+        ax2.text(0.02, 0.02, "paths are MetaWorld's hand (end-effector) point;\nthe fingers reach about 5 cm lower",
+                 transform=ax2.transAxes, fontsize=7, va="bottom")
     ax2.set_aspect("equal", adjustable="datalim")
     ax2.legend(fontsize=7, loc="best")
 

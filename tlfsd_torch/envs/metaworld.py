@@ -48,6 +48,7 @@ import numpy as np
 
 from ..errors import InputError
 from .demonstrators import LabelledDemos
+from .rollout import rollout
 
 __all__ = ["TASKS", "MetaWorldTask", "Episode", "MetaWorldDemos", "demonstrations", "PlanFollower",
            "expert_controller", "straight_controller", "careless_expert", "export_metaworld_demos", "WALL_BOX",
@@ -220,36 +221,16 @@ class MetaWorldTask:
 
         The episode runs until ``settle`` steps after the first success, or ``max_steps``. The
         recording stops there, or earlier when the hand has stalled (moved under 1 mm in
-        ``stall`` steps) before success; the label always looks at the whole episode.
+        ``stall`` steps) before success; the label always looks at the whole episode
+        (:func:`~tlfsd_torch.envs.rollout.rollout`).
 
         ``controller`` is a callable ``(obs, step) -> action``, or an object with ``reset(obs)``
         and ``act(obs, step)`` (:class:`PlanFollower`).
         """
-        obs = self.reset(seed)
-        act = controller
-        if hasattr(controller, "act"):
-            controller.reset(obs)
-            act = controller.act
-        observations, actions = [obs.copy()], []
-        goal = obs[36:39].copy()
-        contact, first, recording = False, None, True
-        k = 0
-        for k in range(self.max_steps):
-            a = np.clip(np.asarray(act(obs, k), dtype=np.float64).reshape(4), -1.0, 1.0)
-            obs, ok, touch = self.step(a)
-            contact |= touch
-            if recording:
-                observations.append(obs.copy())
-                actions.append(a)
-            if ok and first is None:
-                first = k
-            if first is not None and k >= first + settle:
-                break
-            if (recording and stall is not None and first is None and len(observations) > stall
-                    and np.linalg.norm(observations[-1][0:3] - observations[-1 - stall][0:3]) < 1e-3):
-                recording = False
-        O, A = np.array(observations), np.array(actions).reshape(-1, 4)
-        return Episode(O[:, 0:3], O[:, 4:7], A[:, 3], goal, first is not None, bool(contact), k + 1, int(seed), O, A)
+        r = rollout(self, controller, seed, position=slice(0, 3), settle=settle, stall=stall)
+        O, A = r.observations, r.actions.reshape(-1, 4)
+        return Episode(O[:, 0:3], O[:, 4:7], A[:, 3], O[0, 36:39].copy(), r.success, r.wall_contact, r.steps,
+                       int(seed), O, A)
 
 
 # ---------------------------------------------------------------------------------------------- controllers
@@ -500,9 +481,9 @@ class PlanFollower:
     phases from the successful demos, :meth:`MetaWorldDemos.via_points`). ``act`` sends
     ``clip(gain (plan(phase) - hand), -1, 1)`` and the demonstrated gripper effort at ``phase``.
 
-    The phase advances by ``1 / horizon`` per step, slowed by ``1 / (1 + (e / tol)^2)`` where ``e``
-    is the distance from the hand to the current target (phase stopping, as for DMPs): a hand that
-    lags does not get ahead of its gripper profile, and a grasp waits for the hand to arrive.
+    The phase advances by ``1 / horizon`` per step: the plan plays in the demonstrations' time.
+    (Phase stopping, slowing the phase while the hand lags, was tried: it stalls a hand that drags
+    the puck; push-wall went from 12/20 to 3/20.)
 
     Parameters
     ----------
@@ -514,18 +495,15 @@ class PlanFollower:
         Steps to play the plan over at full speed; default the successful demos' mean length.
     gain : float
         The P-controller's gain (action per metre).
-    tol : float or None
-        Tracking error (metres) at which the phase runs at half speed; None: plain time playback.
     """
 
-    def __init__(self, model: Any, demos: MetaWorldDemos, *, horizon: int | None = None, gain: float = GAIN,
-                 tol: float | None = None):
+    def __init__(self, model: Any, demos: MetaWorldDemos, *, horizon: int | None = None, gain: float = GAIN):
         self.model = model
         self.T = int(model.n_points)
         self.horizon = int(horizon) if horizon is not None else max(1, round(demos.mean_steps()))
-        self.gain, self.tol = float(gain), (None if tol is None else float(tol))
-        if self.horizon < 1 or self.gain <= 0 or (self.tol is not None and self.tol <= 0):
-            raise InputError(f"horizon, gain and tol must be positive, got {horizon!r}, {gain!r}, {tol!r}")
+        self.gain = float(gain)
+        if self.horizon < 1 or self.gain <= 0:
+            raise InputError(f"horizon and gain must be positive, got {horizon!r}, {gain!r}")
         self.profile = demos.gripper_profile()
         self.via = demos.via_points() if TASKS[demos.task].via_object else []
         self.goal_offset = demos.goal_offset()
@@ -558,8 +536,6 @@ class PlanFollower:
         if self.plan is None:
             raise RuntimeError("call reset(obs) before act")
         hand = obs[0:3]
-        err = float(np.linalg.norm(self.target(self.phase) - hand))
-        slow = 1.0 if self.tol is None else 1.0 + (err / self.tol) ** 2
-        self.phase = min(self.phase + 1.0 / (self.horizon * slow), 1.0)
+        self.phase = min((k + 1) / self.horizon, 1.0)
         grip = float(np.interp(self.phase, np.linspace(0, 1, len(self.profile)), self.profile))
         return np.r_[np.clip(self.gain * (self.target(self.phase) - hand), -1, 1), grip]

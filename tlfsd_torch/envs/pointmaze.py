@@ -55,6 +55,7 @@ import numpy as np
 
 from ..errors import InputError
 from .demonstrators import LabelledDemos, time_warp, tremor
+from .rollout import rollout
 
 __all__ = ["U_MAZE", "KP", "KD", "SUCCESS_RADIUS", "PointMazeTask", "MazeEpisode", "MazeDemos", "pd_action",
            "straight_controller", "RoundTheUDemonstrator", "maze_demonstrations", "MazePlanFollower"]
@@ -262,35 +263,10 @@ class PointMazeTask:
         ``controller`` is a callable ``(obs (6,), step) -> action (2,)``, or an object with
         ``reset(obs)`` and ``act(obs, step)`` (:class:`MazePlanFollower`, :class:`RoundTheUDemonstrator`).
         """
-        if not isinstance(settle, int) or settle < 0:
-            raise InputError(f"settle must be an int >= 0 (steps), got {settle!r}")
-        if stall is not None and (not isinstance(stall, int) or stall < 1):
-            raise InputError(f"stall must be None or a positive int (steps), got {stall!r}")
-        obs = self.reset(seed)
-        act = controller
-        if hasattr(controller, "act"):
-            controller.reset(obs)
-            act = controller.act
-        xy, vel, acts = [obs[0:2].copy()], [obs[2:4].copy()], []
-        goal = obs[4:6].copy()
-        contact, first, recording, k = False, None, True, 0
-        for k in range(self.max_steps):
-            a = np.clip(np.asarray(act(obs, k), dtype=np.float64), -1.0, 1.0)
-            obs, ok, touch = self.step(a)
-            contact |= touch
-            if recording:
-                xy.append(obs[0:2].copy())
-                vel.append(obs[2:4].copy())
-                acts.append(a)
-            if ok and first is None:
-                first = k
-            if first is not None and k >= first + settle:
-                break
-            if (recording and stall is not None and first is None and len(xy) > stall
-                    and np.linalg.norm(xy[-1] - xy[-1 - stall]) < 1e-3):
-                recording = False
-        return MazeEpisode(np.array(xy), np.array(vel), np.array(acts).reshape(-1, 2), goal, first is not None,
-                           bool(contact), k + 1, int(seed))
+        r = rollout(self, controller, seed, position=slice(0, 2), settle=settle, stall=stall)
+        O = r.observations
+        return MazeEpisode(O[:, 0:2], O[:, 2:4], r.actions.reshape(-1, 2), O[0, 4:6].copy(), r.success,
+                           r.wall_contact, r.steps, int(seed))
 
 
 # ---------------------------------------------------------------------------------------------- controllers
