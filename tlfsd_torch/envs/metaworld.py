@@ -42,7 +42,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -60,6 +60,8 @@ WALL_BOX = (np.array([-0.02, 0.74, 0.0]), np.array([0.22, 0.76, 0.12]))
 #: a controller maps ``(observation (39,), step)`` to an action ``(4,)``: hand motion in [-1, 1]
 #: (times 1 cm of mocap motion per step) and the gripper effort
 Controller = Callable[[np.ndarray, int], np.ndarray]
+
+Demonstrator = Literal["expert", "careful"]
 
 GAIN = 25.0  # the P-controller's gain: 11 mm mean tracking error, < 5 mm at the goal
 
@@ -401,7 +403,7 @@ class MetaWorldDemos(LabelledDemos):
 
 
 def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5, *, seed: int = 1000,
-                   demonstrator: str = "careful", margin: tuple[float, float] = (0.0, 0.06),
+                   demonstrator: Demonstrator = "expert", margin: tuple[float, float] = (0.0, 0.06),
                    max_tries: int = 300) -> MetaWorldDemos:
     """Labelled demonstrations, every one labelled by the env (:attr:`Episode.label`).
 
@@ -410,13 +412,14 @@ def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5
 
     Parameters
     ----------
-    demonstrator : {"careful", "expert"}
+    demonstrator : {"expert", "careful"}
+        ``"expert"`` (default): MetaWorld's scripted expert for the successful set (on reach-wall
+        its hand passes about 13 cm above the wall's top), the straight controller and the
+        careless expert for the failed one.
         ``"careful"``: a person's demonstrations: the expert's route with a margin over (or past)
         the wall drawn uniformly from ``margin`` (metres) for each attempt (:func:`careless_expert`);
         the runs with too small a margin touch the wall and are the failed ones, and every third
-        attempt is the straight controller. ``"expert"``: MetaWorld's scripted expert for the
-        successful set (its margin is about 13 cm), the straight controller and the careless expert
-        for the failed one.
+        attempt is the straight controller.
     """
     if n_successful < 1 or n_failed < 0:
         raise InputError(f"need n_successful >= 1 and n_failed >= 0, got {n_successful}, {n_failed}")
