@@ -56,8 +56,17 @@ DEFAULT_TASKS = ("reach-wall-v3", "push-wall-v3", MAZE)
 METHODS = ("tlfsd", "successful_only", "gmr_mean", "straight", "bc_mlp", "expert")
 
 
-def _bc(X: np.ndarray, Y: np.ndarray) -> MLPPolicy:
-    return MLPPolicy(seed=0).fit(X, Y)
+def _bc(pairs: Any) -> Any:
+    """A controller factory for the BC baseline; the MLP is trained on the first call only."""
+    cache: dict[str, MLPPolicy] = {}
+
+    def make(features: Any) -> Any:
+        if "bc" not in cache:
+            cache["bc"] = MLPPolicy(seed=0).fit(*pairs())
+        bc = cache["bc"]
+        return lambda obs, k: bc.predict(features(obs))
+
+    return make
 
 
 def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int, demonstrator: str = "expert"
@@ -69,14 +78,13 @@ def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int, demonstrator:
     demos = mw.demonstrations(task, n_s, n_f, seed=demo_seed, demonstrator=demonstrator)
     full = TLFSD(resample="time").fit(demos.successful, demos.failed)
     so = TLFSD(resample="time").fit(demos.successful)
-    X, Y = mw.behaviour_cloning_pairs(demos)
-    bc = _bc(X, Y)
+    bc = _bc(lambda: mw.behaviour_cloning_pairs(demos))
     return task, demos, {
         "tlfsd": lambda: mw.PlanFollower(full, demos),
         "successful_only": lambda: mw.PlanFollower(so, demos),
         "gmr_mean": lambda: mw.PlanFollower(GMRMeanPlanner(so), demos),
         "straight": lambda: mw.straight_controller(task),
-        "bc_mlp": lambda: (lambda obs, k: bc.predict(mw.bc_features(obs))),
+        "bc_mlp": lambda: bc(mw.bc_features),
         "expert": lambda: mw.expert_controller(task),
     }
 
@@ -88,16 +96,19 @@ def setup_maze(n_s: int, n_f: int, demo_seed: int) -> tuple[Any, Any, dict]:
     demos = pm.maze_demonstrations(task, n_s, n_f, seed=demo_seed)
     full = TLFSD().fit(demos.successful, demos.failed)
     so = TLFSD().fit(demos.successful)
-    eps = [e for e in demos.episodes if e.label]
-    X = np.concatenate([np.c_[e.xy[:-1], e.vel[:-1], np.tile(e.goal, (len(e.actions), 1))] for e in eps])
-    Y = np.concatenate([e.actions for e in eps])
-    bc = _bc(X, Y)
+
+    def pairs() -> tuple[np.ndarray, np.ndarray]:   # (observation (6,), action (2,)) of the successful demos
+        eps = [e for e in demos.episodes if e.label]
+        X = np.concatenate([np.c_[e.xy[:-1], e.vel[:-1], np.tile(e.goal, (len(e.actions), 1))] for e in eps])
+        return X, np.concatenate([e.actions for e in eps])
+
+    bc = _bc(pairs)
     return task, demos, {
         "tlfsd": lambda: pm.MazePlanFollower(full, demos),
         "successful_only": lambda: pm.MazePlanFollower(so, demos),
         "gmr_mean": lambda: pm.MazePlanFollower(GMRMeanPlanner(so), demos),
         "straight": lambda: pm.straight_controller(),
-        "bc_mlp": lambda: (lambda obs, k: bc.predict(obs)),
+        "bc_mlp": lambda: bc(lambda obs: obs),
     }
 
 
