@@ -50,30 +50,30 @@ def _replay(name, seed, actions):
 
 
 def test_seeded_layouts(reach):
-    a, b, c = reach.reset(3).copy(), reach.reset(3).copy(), reach.reset(4).copy()
+    a, b, c = reach.reset(3).copy(), reach.reset(3).copy(), reach.reset(53).copy()
     np.testing.assert_array_equal(a, b)
-    assert np.linalg.norm(a[36:39] - c[36:39]) > 1e-3
-    spec = mw.TASKS["reach-wall-v3"]
-    goal = np.random.default_rng(3).uniform(spec.low, spec.high)[3:]
-    np.testing.assert_allclose(a[36:39], goal)
+    assert np.linalg.norm(a[36:39] - c[36:39]) > 1e-3   # another block of 50 is another MT1 draw
+    goals = np.array([reach.reset(s)[36:39] for s in range(50)])
+    assert len(np.unique(goals.round(6), axis=0)) == 50
+    with pytest.raises(InputError):
+        reach.reset(-1)
 
 
 @pytest.mark.parametrize("name", sorted(mw.TASKS))
-def test_reset_space_is_metaworlds(name):
-    """Our copy of each task's reset space holds MetaWorld's own 50 MT1 variants and nearly fills it."""
+def test_layouts_are_metaworlds(name):
+    """Our layouts come from the same distribution as the official MT1 env's: its 50 variants' box
+    holds 50 of ours, and ours span most of it."""
     import gymnasium as gym
 
-    spec = mw.TASKS[name]
     env = gym.make("Meta-World/MT1", env_name=name, seed=0)
-    lays = []
-    for s in range(50):
-        obs, _ = env.reset(seed=s)
-        lays.append(np.r_[obs[4:7], obs[36:39]])
-    lays = np.array(lays)
-    lo, hi = np.array(spec.low), np.array(spec.high)
-    assert np.all(lays >= lo - 5e-3) and np.all(lays <= hi + 5e-3)
-    wide = hi - lo > 0.02   # the (nearly) fixed heights aside, 50 draws span most of each range
-    assert np.all((lays.max(0) - lays.min(0))[wide] > 0.6 * (hi - lo)[wide])
+    official = np.array([np.r_[o[4:7], o[36:39]] for o in (env.reset(seed=s)[0] for s in range(50))])
+    task = mw.MetaWorldTask(name)
+    ours = np.array([np.r_[o[4:7], o[36:39]] for o in (task.reset(s) for s in range(100, 150))])
+    lo, hi = official.min(0), official.max(0)
+    span = hi - lo
+    assert np.all(ours >= lo - 0.1 * span - 5e-3) and np.all(ours <= hi + 0.1 * span + 5e-3)
+    wide = span > 0.02
+    assert np.all((ours.max(0) - ours.min(0))[wide] > 0.6 * span[wide])
 
 
 def test_demos_are_labelled_as_the_env_says(reach, reach_demos):

@@ -9,10 +9,9 @@ The wall is the box x in [-0.02, 0.22] m, y in [0.74, 0.76] m, z in [0, 0.12] m.
 
 What the adapter adds to ``gymnasium.make("Meta-World/MT1", env_name=...)``:
 
-- **Seeded episodes.** MetaWorld's MT1 wrapper draws its object and goal positions from 50 fixed
-  variants with its own generator; :meth:`MetaWorldTask.reset` draws them from the task's own
-  reset space with ``numpy.random.default_rng(seed)``, so a seed is one layout, and any number
-  of distinct layouts exist.
+- **Seeded episodes.** MetaWorld's MT1 wrapper picks one of its 50 layouts at random on each
+  reset; :meth:`MetaWorldTask.reset` makes a seed one layout: ``seed % 50`` of MetaWorld's own
+  ``MT1(name, seed=seed // 50)``, so any number of distinct, reproducible layouts exist.
 - **Wall contacts**, read from ``data.contact``: any contact of the wall with something other
   than the table (the hand, the fingers, the puck).
 - **Labels**: an episode is successful when the env reports success within its 500 steps *and*
@@ -70,19 +69,15 @@ GAIN = 25.0  # the P-controller's gain: 11 mm mean tracking error, < 5 mm at the
 class _Spec:
     expert: str          # class name in metaworld.policies
     via_object: bool     # the hand must visit the object on its way (a via point at the grasp phase)
-    low: tuple           # the task's reset space (object xyz, goal xyz), MetaWorld 3.1's values
-    high: tuple
 
 
-_OBJ_LOW, _OBJ_HIGH = (-0.05, 0.6, 0.015), (0.05, 0.65, 0.015)
 TASKS: dict[str, _Spec] = {
-    "reach-wall-v3": _Spec("SawyerReachWallV3Policy", False, _OBJ_LOW + (-0.05, 0.85, 0.05),
-                           _OBJ_HIGH + (0.05, 0.9, 0.3)),
-    "push-wall-v3": _Spec("SawyerPushWallV3Policy", True, _OBJ_LOW + (-0.05, 0.85, 0.01),
-                          _OBJ_HIGH + (0.05, 0.9, 0.02)),
-    "pick-place-wall-v3": _Spec("SawyerPickPlaceWallV3Policy", True, _OBJ_LOW + (-0.05, 0.85, 0.05),
-                                _OBJ_HIGH + (0.05, 0.9, 0.3)),
+    "reach-wall-v3": _Spec("SawyerReachWallV3Policy", False),
+    "push-wall-v3": _Spec("SawyerPushWallV3Policy", True),
+    "pick-place-wall-v3": _Spec("SawyerPickPlaceWallV3Policy", True),
 }
+
+_BLOCK = 50  # MetaWorld's MT1 benchmark draws 50 layouts per seed
 
 
 def _import_metaworld():
@@ -169,10 +164,26 @@ class MetaWorldTask:
         self._wall, self._table = body("wall"), body("tablelink")
         self._geom_body = np.asarray(m.geom_bodyid)
         self.obs: np.ndarray | None = None
+        self._blocks: dict[int, list] = {}
 
     # ------------------------------------------------------------------ env
+    def layout(self, seed: int) -> Any:
+        """The ``metaworld.Task`` of ``seed``: layout ``seed % 50`` of ``metaworld.MT1(name, seed=seed // 50)``.
+
+        MetaWorld draws the object and goal from the task's reset space itself; blocks of 50 are
+        built once (about 1 s) and kept.
+        """
+        import metaworld
+
+        block = int(seed) // _BLOCK
+        if block not in self._blocks:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self._blocks[block] = metaworld.MT1(self.name, seed=block).train_tasks
+        return self._blocks[block][int(seed) % _BLOCK]
+
     def reset(self, seed: int) -> np.ndarray:
-        """Reset to the layout of ``seed`` (object and goal drawn from the task's reset space).
+        """Reset to the layout of ``seed`` (:meth:`layout`).
 
         Returns
         -------
@@ -180,15 +191,9 @@ class MetaWorldTask:
             MetaWorld's observation: ``[0:3]`` hand, ``[3]`` gripper opening, ``[4:7]`` object,
             ``[36:39]`` goal.
         """
-        import pickle
-
-        from metaworld.types import Task
-
-        rand_vec = np.random.default_rng(int(seed)).uniform(self.spec.low, self.spec.high)
-        # MetaWorld's public way to fix a layout: a Task whose data is its pickled dict (MetaWorld's
-        # own format; nothing of ours is pickled or saved)
-        data = {"env_cls": type(self.env), "rand_vec": rand_vec, "partially_observable": False}
-        self.env.set_task(Task(env_name=self.name, data=pickle.dumps(data)))
+        if not isinstance(seed, int | np.integer) or seed < 0:
+            raise InputError(f"seed must be an int >= 0, got {seed!r}")
+        self.env.set_task(self.layout(seed))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             obs, _ = self.env.reset()
@@ -363,12 +368,13 @@ class MetaWorldDemos(LabelledDemos):
         return hover, grasp
 
     def _phases(self) -> tuple[list[Episode], np.ndarray, np.ndarray]:
-        """Successful episodes, their event phases ``(M, E)`` and the mean ``(E,)`` (E = 0 or 2)."""
+        """Successful episodes, their event steps ``(M, E)`` (long) and the mean event phases ``(E,)``
+        (E = 2, or 0 for a task without an object to take)."""
         eps = self.successful_episodes()
         if not TASKS[self.task].via_object:
-            return eps, np.zeros((len(eps), 0)), np.zeros(0)
-        ph = np.array([[i / len(e.gripper) for i in self._events(e)] for e in eps])
-        return eps, ph, ph.mean(axis=0)
+            return eps, np.zeros((len(eps), 0), dtype=np.int64), np.zeros(0)
+        steps = np.array([self._events(e) for e in eps])
+        return eps, steps, (steps / np.array([len(e.gripper) for e in eps])[:, None]).mean(axis=0)
 
     def via_points(self) -> list[tuple[float, np.ndarray]]:
         """Where the successful demos take the object, as ``[(phase, offset (3,)), ...]``.
@@ -378,9 +384,9 @@ class MetaWorldDemos(LabelledDemos):
         step / steps, averaged over the demos; offset = hand minus the object's start, averaged.
         Empty for a task without an object to take.
         """
-        eps, ph, mean = self._phases()
-        offsets = [np.mean([e.hand[self._events(e)[j]] - e.obj[0] for e in eps], axis=0) for j in range(mean.size)]
-        return [(float(mean[j]), offsets[j]) for j in range(mean.size)]
+        eps, steps, mean = self._phases()
+        return [(float(mean[j]), np.mean([e.hand[i[j]] - e.obj[0] for e, i in zip(eps, steps, strict=True)], axis=0))
+                for j in range(mean.size)]
 
     def gripper_profile(self, n: int = 201) -> np.ndarray:
         """Mean gripper effort of the successful demos over ``n`` uniform phases, ``(n,)``.
@@ -389,10 +395,11 @@ class MetaWorldDemos(LabelledDemos):
         mean phases before averaging: the mean then closes where every demo does, relative to
         the grasp, instead of smearing the closing over the spread of grasp times.
         """
-        eps, ph, mean = self._phases()
+        eps, steps, mean = self._phases()
         s = np.linspace(0.0, 1.0, n)
         rows = []
-        for e, p in zip(eps, ph, strict=True):
+        for e, i in zip(eps, steps, strict=True):
+            p = i / len(e.gripper)
             own = np.interp(s, np.r_[0.0, mean, 1.0], np.r_[0.0, p, 1.0])  # mean phase -> this demo's phase
             rows.append(np.interp(own, np.linspace(0.0, 1.0, len(e.gripper)), e.gripper))
         return np.mean(rows, axis=0)
