@@ -68,6 +68,18 @@ def test_straight_controller_fails_and_round_the_u_succeeds(task):
         assert np.linalg.norm(ep.xy[-1] - ep.goal) < pm.SUCCESS_RADIUS
 
 
+def test_a_ball_resting_against_a_wall_is_in_contact(task):
+    # pinned under the wall block by the straight controller, the ball rests inside the 2 mm contact
+    # margin (about 1.4 mm off the wall): the wall pushes it, so it is a contact
+    obs = task.reset(0)
+    assert not task.wall_contact()
+    ctrl = pm.straight_controller()
+    for k in range(100):
+        obs, _, touching = task.step(ctrl(obs, k))
+    assert touching and abs(obs[2]) + abs(obs[3]) < 1e-3
+    assert -0.6 - 2e-3 < obs[1] < -0.6 - 1e-3  # ball radius 0.1 below the block's face y = -0.5
+
+
 def test_demonstrations_are_labelled_as_the_env_says(task, demos):
     assert sum(demos.labels) == 5 and len(demos) == 10
     assert len(demos.successful) == 5 and len(demos.failed) == 5

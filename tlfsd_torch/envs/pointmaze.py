@@ -245,11 +245,18 @@ class PointMazeTask:
         return self.obs, bool(info["success"]), self.wall_contact()
 
     def wall_contact(self) -> bool:
-        """Whether the ball touches a wall now (a contact of the ball with anything but the ground)."""
+        """Whether the ball touches a wall now: an active contact of the ball with anything but the ground.
+
+        A contact is active (the wall pushes the ball) while its distance is under the contact's
+        margin (``includemargin``: the geoms' ``margin`` of 2 mm here, no ``gap``); a ball pressed
+        against a wall rests about 1.4 mm off it, inside the margin, so a test at zero distance
+        (or at 1 mm) would miss it.
+        """
         d = self.env.point_env.data
         for i in range(int(d.ncon)):
-            g = {int(d.contact[i].geom1), int(d.contact[i].geom2)}
-            if self._ball in g and self._ground not in g and d.contact[i].dist < 1e-3:
+            c = d.contact[i]
+            g = {int(c.geom1), int(c.geom2)}
+            if self._ball in g and self._ground not in g and c.dist < c.includemargin:
                 return True
         return False
 
@@ -314,9 +321,9 @@ class RoundTheUDemonstrator:
     rng : numpy.random.Generator
     cut : (float, float)
         Range of the corner cut, maze units along the diagonal to the inner corner (the cell centre
-        is 0.71 from the wall's corner). With the default range about a third of the episodes
-        graze a wall somewhere (only the ``"clean"`` label of :func:`maze_demonstrations` counts
-        that); they all reach the goal.
+        is 0.71 from the wall's corner). With the default range about a fifth of the episodes
+        graze a wall somewhere (13 of 60 from seed 1000; only the ``"clean"`` label of
+        :func:`maze_demonstrations` counts that); they all reach the goal.
     duration : (int, int)
         Range of the reference's duration, steps.
     tremor : float
