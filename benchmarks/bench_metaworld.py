@@ -141,9 +141,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--successful", type=int, default=5, help="successful demos per task")
     ap.add_argument("--failed", type=int, default=5, help="failed demos per task")
     ap.add_argument("--demo-seed", type=int, default=1000)
-    ap.add_argument("--demonstrator", choices=("expert", "careful"), default="expert",
-                    help="MetaWorld's successful demos: the scripted expert, or a careful person "
-                         "(the expert's route with a 0-6 cm margin; see metaworld.demonstrations)")
+    ap.add_argument("--demonstrator", choices=("expert", "careful", "crowd"), default="expert",
+                    help="MetaWorld's demos: the scripted expert, a careful person (the expert's route "
+                         "with a 0-6 cm margin), or a crowd (over the wall or round either end, 0-10 cm "
+                         "margins); see metaworld.demonstrations")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--details", type=Path, default=None)
     ap.add_argument("--export", type=Path, default=None,

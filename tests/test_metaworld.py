@@ -30,7 +30,8 @@ def reach_demos(reach):
 
 def _replay(name, seed, actions):
     """Replay ``actions`` in a fresh env, judged independently of MetaWorldTask.step/wall_contact:
-    success from the env's info, wall contact by geom *names* of the wall's geoms and the table's."""
+    success from the env's info, wall contact by geom *names* of the wall's geoms and the table's, and
+    the geoms' own margins."""
     task = mw.MetaWorldTask(name)
     task.reset(seed)
     env = task.env
@@ -45,7 +46,9 @@ def _replay(name, seed, actions):
         for i in range(d.ncon):
             c = d.contact[i]
             pair = {int(c.geom1), int(c.geom2)}
-            touch |= bool(pair & wall and not pair & table and c.dist < 0)
+            # active while closer than the pair's margin (mujoco: the larger geom margin less the larger gap)
+            margin = max(m.geom_margin[g] for g in pair) - max(m.geom_gap[g] for g in pair)
+            touch |= bool(pair & wall and not pair & table and c.dist < margin)
     return ok, touch
 
 
@@ -154,3 +157,40 @@ def test_bad_arguments(reach, reach_demos):
         reach.step(np.array([np.nan, 0, 0, 0]))
     with pytest.raises(InputError):
         mw.PlanFollower(TLFSD(resample="time").fit(reach_demos.successful), reach_demos, gain=-1.0)
+
+
+def test_route_controller_goes_round_either_end(reach):
+    """A person round the low or the high end of the wall (reach), clear of it with a wide margin,
+    into it with a negative one; the push route round the high end carries the puck past x = 0.22."""
+    lo, hi = mw.WALL_BOX
+    low_goal = next(s for s in range(200) if reach.reset(s)[38] < 0.08)
+    for route, side in (("low", lambda x: x < lo[0]), ("high", lambda x: x > hi[0])):
+        ep = reach.run(mw.route_controller(reach, route, 0.08), low_goal)
+        band = ep.hand[(ep.hand[:, 1] > lo[1] - 0.01) & (ep.hand[:, 1] < hi[1] + 0.01)]
+        assert ep.label and band.size and side(band[:, 0]).all()
+        assert reach.run(mw.route_controller(reach, route, -0.03), low_goal, stall=None).wall_contact
+    push = mw.MetaWorldTask("push-wall-v3")
+    ep = push.run(mw.route_controller(push, "high", 0.08), 1000)
+    assert ep.label and ep.obj[ep.obj[:, 1] > lo[1], 0].max() > hi[0]
+    with pytest.raises(InputError):
+        mw.route_controller(push, "over", 0.05)
+    with pytest.raises(InputError):
+        mw.route_controller(reach, "low", float("nan"))
+
+
+def test_crowd_demos_are_labelled_as_the_env_says(reach):
+    demos = mw.demonstrations(reach, n_successful=4, n_failed=2, seed=1000, demonstrator="crowd")
+    assert sum(demos.labels) == 4 and len(demos) == 6
+    assert set(demos.kinds) <= {"crowd-over", "crowd-low", "crowd-high", "straight"}
+    assert any(k.startswith("crowd-") for k in demos.kinds)
+    for ep, label in zip(demos.episodes, demos.labels, strict=True):
+        assert label == (ep.success and not ep.wall_contact)
+    ep = next(e for e in demos.episodes if len(e.actions) == e.steps)
+    assert _replay("reach-wall-v3", ep.seed, ep.actions) == (ep.success, ep.wall_contact)
+    sub = demos.mode([1, 3])   # a mode's view: those successful demos and every failed one
+    succ = demos.successful_episodes()
+    assert sub.successful_episodes() == [succ[1], succ[3]] and len(sub) == 4
+    with pytest.raises(InputError):
+        demos.mode([7])
+    with pytest.raises(InputError):
+        mw.demonstrations(reach, demonstrator="crowd", margin=(0.1, 0.0))

@@ -18,8 +18,9 @@ What the adapter adds to ``gymnasium.make("Meta-World/MT1", env_name=...)``:
   nothing touched the wall (:attr:`Episode.label`). The benchmark scores policies the same way.
 - **Demonstrators** (:func:`demonstrations`): MetaWorld's scripted expert (successful), and
   realistic failures: the straight controller (a P-controller at the goal), and a careless expert
-  that clears the wall by a random, too small margin. Every episode is labelled by the env, not by
-  what the demonstrator meant.
+  that clears the wall by a random, too small margin; or a crowd of people going over the wall or
+  round either end of it with random margins (``demonstrator="crowd"``, :func:`route_controller`).
+  Every episode is labelled by the env, not by what the demonstrator meant.
 - **A TLFSD policy** (:class:`PlanFollower`): plans the hand path from the observed hand start
   through the object (a via point at the demonstrated grasp phase, where the task has one) to the
   goal, and follows it with the P-controller ``a = clip(k (target - hand), -1, 1)``, ``k = 25``,
@@ -37,6 +38,7 @@ Units: metres (MetaWorld's world frame) and env steps (``frame_skip = 5`` physic
 
 from __future__ import annotations
 
+import inspect
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,7 +53,7 @@ from .rollout import rollout
 
 __all__ = ["TASKS", "MetaWorldTask", "Episode", "MetaWorldDemos", "demonstrations", "PlanFollower",
            "expert_controller", "straight_controller", "careless_expert", "export_metaworld_demos", "WALL_BOX",
-           "bc_features", "behaviour_cloning_pairs"]
+           "bc_features", "behaviour_cloning_pairs", "ROUTES", "route_controller"]
 
 #: the wall box ``(low, high)`` in metres, the same in every wall task
 WALL_BOX = (np.array([-0.02, 0.74, 0.0]), np.array([0.22, 0.76, 0.12]))
@@ -60,7 +62,7 @@ WALL_BOX = (np.array([-0.02, 0.74, 0.0]), np.array([0.22, 0.76, 0.12]))
 #: (times 1 cm of mocap motion per step) and the gripper effort
 Controller = Callable[[np.ndarray, int], np.ndarray]
 
-Demonstrator = Literal["expert", "careful"]
+Demonstrator = Literal["expert", "careful", "crowd"]
 
 GAIN = 25.0  # the P-controller's gain: 11 mm mean tracking error, < 5 mm at the goal
 
@@ -212,7 +214,12 @@ class MetaWorldTask:
         return self.obs, bool(info["success"]), self.wall_contact()
 
     def wall_contact(self) -> bool:
-        """Whether anything but the table touches the wall now (penetrating contacts in ``data.contact``)."""
+        """Whether anything but the table touches the wall now: an active contact in ``data.contact``.
+
+        A contact is active (the wall pushes back) while its distance is under its margin
+        (``includemargin``: the fingers' geoms have a 1 mm margin, the wall none), so a finger
+        resting against the wall within that millimetre counts, not only a penetrating one.
+        """
         d = self.env.data
         n = int(d.ncon)
         if n == 0:
@@ -221,7 +228,7 @@ class MetaWorldTask:
         b1, b2 = self._geom_body[c.geom1[:n]], self._geom_body[c.geom2[:n]]
         wall = (b1 == self._wall) | (b2 == self._wall)
         table = (b1 == self._table) | (b2 == self._table)
-        return bool(np.any(wall & ~table & (c.dist[:n] < 0)))
+        return bool(np.any(wall & ~table & (c.dist[:n] < c.includemargin[:n])))
 
     def run(self, controller: Controller | Any, seed: int, *, settle: int = 5, stall: int | None = 20) -> Episode:
         """Roll ``controller`` out from the layout of ``seed`` and label it.
@@ -323,6 +330,73 @@ def careless_expert(task: MetaWorldTask, clearance: float, gain: float = 10.0) -
     return act
 
 
+#: the routes round the wall a person may take, per task (:func:`route_controller`)
+ROUTES: dict[str, tuple[str, ...]] = {
+    "reach-wall-v3": ("over", "low", "high"),
+    "push-wall-v3": ("low", "high"),
+    "pick-place-wall-v3": ("over",),
+}
+
+
+def route_controller(task: MetaWorldTask, route: str, clearance: float, gain: float = 10.0) -> Controller:
+    """A person taking one route round the wall with a chosen ``clearance`` (metres).
+
+    ``route`` (one of ``ROUTES[task.name]``): ``"over"`` the wall's top, or round its ``"low"``-x
+    end (x = -0.02 m) or its ``"high"``-x end (x = 0.22 m). The hand (reach) or the object (push)
+    is kept ``clearance`` beyond the wall's top or end while it crosses the wall's band in y; a
+    small or negative clearance touches the wall (the label says so, :func:`demonstrations`).
+
+    ``"over"`` (reach, pick-place) is :func:`careless_expert`'s route. Reach round an end: the
+    hand first moves to the gate ``(end -/+ clearance, y, goal z)`` while keeping 6 cm in front
+    of the wall, then on to the goal. Push round an end: the scripted expert takes the puck (10
+    steps of gripping after it is first held), the hand carries it to x = -0.02 - ``clearance``
+    or 0.22 + ``clearance`` in front of the wall, then past it, and the expert finishes at the goal.
+    """
+    if task.name not in ROUTES or route not in ROUTES[task.name]:
+        raise InputError(f"{task.name}: route must be one of {ROUTES.get(task.name, ())}, got {route!r}")
+    if not np.isfinite(clearance):
+        raise InputError(f"clearance must be finite, got {clearance!r}")
+    if route == "over":
+        return careless_expert(task, clearance, gain)
+    lo, hi = WALL_BOX
+    sign = -1.0 if route == "low" else 1.0
+    gate_x = lo[0] - clearance if route == "low" else hi[0] + clearance
+    expert = _quiet(_expert(task))
+
+    def clear(x: float) -> bool:   # past the gate in x (within 5 mm)
+        return sign * (x - gate_x) >= -0.005
+
+    if task.name == "reach-wall-v3":
+        def act(obs: np.ndarray, k: int) -> np.ndarray:
+            hand, goal = obs[0:3], obs[36:39]
+            target = goal.copy()
+            if hand[1] < hi[1] + 0.03:
+                target[0] = gate_x
+                if not clear(hand[0]):
+                    target[1] = min(goal[1], lo[1] - 0.06)
+            return np.r_[np.clip(gain * (target - hand), -1, 1), 0.0]
+        return act
+
+    held = {"steps": 0}   # steps since the puck was first held (it is held from then on)
+
+    def push(obs: np.ndarray, k: int) -> np.ndarray:
+        hand, objp, goal = obs[0:3], obs[4:7], obs[36:39]
+        a = expert(obs, k)
+        if k == 0:
+            held["steps"] = 0
+        if held["steps"] or (a[3] > 0 and np.linalg.norm(hand[:2] - objp[:2]) < 0.02
+                             and abs(hand[2] - objp[2]) < 0.04):
+            held["steps"] += 1
+        if not held["steps"] or objp[1] > hi[1] + 0.03:
+            return a
+        if held["steps"] <= 10:                      # finish the expert's descent and grip first
+            return np.r_[0.0, 0.0, a[2], a[3]]
+        y = goal[1] if clear(objp[0]) else min(objp[1], lo[1] - 0.03)
+        target = np.array([gate_x + sign * 0.005, y])
+        return np.r_[np.clip(gain * (target - objp[:2]), -1, 1), a[2], a[3]]
+    return push
+
+
 # ---------------------------------------------------------------------------------------------- demonstrations
 @dataclass
 class MetaWorldDemos(LabelledDemos):
@@ -348,6 +422,21 @@ class MetaWorldDemos(LabelledDemos):
         if not eps:
             raise InputError("no successful demonstration: the plan follower needs at least one")
         return eps
+
+    def mode(self, members: Any) -> MetaWorldDemos:
+        """The demos with only the successful ones of ``members`` (indices into the successful set,
+        the ``mode_members`` of a TLFSD reproduction) and every failed one."""
+        succ = [(e, k) for e, k in zip(self.episodes, self.kinds, strict=True) if e.label]
+        idx = [int(i) for i in members]
+        if not idx or min(idx) < 0 or max(idx) >= len(succ):
+            raise InputError(f"members must index the {len(succ)} successful demos, got {members!r}")
+        out = MetaWorldDemos(task=self.task)
+        for i in idx:
+            out.add(*succ[i])
+        for e, k in zip(self.episodes, self.kinds, strict=True):
+            if not e.label:
+                out.add(e, k)
+        return out
 
     def mean_steps(self) -> float:
         """Mean number of steps of the successful demonstrations."""
@@ -410,7 +499,7 @@ class MetaWorldDemos(LabelledDemos):
 
 
 def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5, *, seed: int = 1000,
-                   demonstrator: Demonstrator = "expert", margin: tuple[float, float] = (0.0, 0.06),
+                   demonstrator: Demonstrator = "expert", margin: tuple[float, float] | None = None,
                    max_tries: int = 300) -> MetaWorldDemos:
     """Labelled demonstrations, every one labelled by the env (:attr:`Episode.label`).
 
@@ -419,7 +508,7 @@ def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5
 
     Parameters
     ----------
-    demonstrator : {"expert", "careful"}
+    demonstrator : {"expert", "careful", "crowd"}
         ``"expert"`` (default): MetaWorld's scripted expert for the successful set (on reach-wall
         its hand passes about 13 cm above the wall's top), the straight controller and the
         careless expert for the failed one.
@@ -427,11 +516,24 @@ def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5
         the wall drawn uniformly from ``margin`` (metres) for each attempt (:func:`careless_expert`);
         the runs with too small a margin touch the wall and are the failed ones, and every third
         attempt is the straight controller.
+        ``"crowd"``: many people, each taking a route of ``ROUTES[task.name]`` drawn uniformly
+        (reach: over the wall or round either end; push: the puck round either end) with a
+        clearance drawn uniformly from ``margin`` (:func:`route_controller`); every third attempt
+        is the straight controller. The successful set then succeeds in several ways whose plain
+        average runs into the wall; the failed set shows where the wall is.
+    margin : (float, float), optional
+        The range of the careful person's or the crowd's clearance, metres; default ``(0, 0.06)``
+        (careful) and ``(0, 0.10)`` (crowd). Unused by ``"expert"``.
     """
     if n_successful < 1 or n_failed < 0:
         raise InputError(f"need n_successful >= 1 and n_failed >= 0, got {n_successful}, {n_failed}")
-    if demonstrator not in ("careful", "expert"):
-        raise InputError(f"demonstrator must be 'careful' or 'expert', got {demonstrator!r}")
+    if demonstrator not in ("careful", "expert", "crowd"):
+        raise InputError(f"demonstrator must be 'careful', 'expert' or 'crowd', got {demonstrator!r}")
+    if margin is None:
+        margin = (0.0, 0.10) if demonstrator == "crowd" else (0.0, 0.06)
+    if len(margin) != 2 or not np.all(np.isfinite(margin)) or margin[0] > margin[1]:
+        raise InputError(f"margin must be a finite (low, high) with low <= high (metres), got {margin!r}")
+    routes = ROUTES.get(task.name, ("over",))
     rng = np.random.default_rng(seed)
     demos = MetaWorldDemos(task=task.name)
     expert = _expert(task)
@@ -443,6 +545,9 @@ def demonstrations(task: MetaWorldTask, n_successful: int = 5, n_failed: int = 5
             kind, ctrl = "expert", _quiet(expert)
         elif attempt % 3 == 2:
             kind, ctrl = "straight", straight_controller(task)
+        elif demonstrator == "crowd":
+            route = routes[int(rng.integers(len(routes)))]
+            kind, ctrl = f"crowd-{route}", route_controller(task, route, float(rng.uniform(*margin)))
         else:
             kind, ctrl = "careless", careless_expert(task, float(rng.uniform(*margin)))
         ep = task.run(ctrl, seed + attempt)
@@ -491,6 +596,11 @@ class PlanFollower:
     phases from the successful demos, :meth:`MetaWorldDemos.via_points`). ``act`` sends
     ``clip(gain (plan(phase) - hand), -1, 1)`` and the demonstrated gripper effort at ``phase``.
 
+    Where the model reproduces from a mode of the successful set (TLFSD's ``info["mode_members"]``,
+    a subset when the successful demos go several ways), the timing (horizon, via points, gripper
+    profile, goal offset) is taken again from that mode's demos and the plan is reproduced once
+    more with it: a mode's demos may be slower or faster than the whole set's.
+
     The phase advances by ``1 / horizon`` per step: the plan plays in the demonstrations' time.
     (Phase stopping, slowing the phase while the hand lags, was tried: it stalls a hand that drags
     the puck; push-wall went from 12/20 to 3/20.)
@@ -508,17 +618,32 @@ class PlanFollower:
     """
 
     def __init__(self, model: Any, demos: MetaWorldDemos, *, horizon: int | None = None, gain: float = GAIN):
-        self.model = model
+        self.model, self.demos, self.fixed_horizon = model, demos, horizon
         self.T = int(model.n_points)
-        self.horizon = int(horizon) if horizon is not None else max(1, round(demos.mean_steps()))
         self.gain = float(gain)
-        if self.horizon < 1 or self.gain <= 0:
+        if (horizon is not None and int(horizon) < 1) or self.gain <= 0:
             raise InputError(f"horizon and gain must be positive, got {horizon!r}, {gain!r}")
+        self.with_info = "return_info" in inspect.signature(model.reproduce).parameters
+        self.timing(demos)
+        self.plan: np.ndarray | None = None
+        self.phase = 0.0
+
+    def timing(self, demos: MetaWorldDemos) -> None:
+        """Take the horizon (steps), gripper profile, via points and goal offset from ``demos``."""
+        h = self.fixed_horizon
+        self.horizon = int(h) if h is not None else max(1, round(demos.mean_steps()))
         self.profile = demos.gripper_profile()
         self.via = demos.via_points() if TASKS[demos.task].via_object else []
         self.goal_offset = demos.goal_offset()
-        self.plan: np.ndarray | None = None
-        self.phase = 0.0
+
+    def reproduce(self, obs: np.ndarray) -> tuple[Any, tuple[int, ...] | None]:
+        """The model's plan for ``obs`` and the successful demos it came from (``None``: unknown)."""
+        c = self.constraints(obs)
+        if not self.with_info:
+            return self.model.reproduce(c), None
+        X, info = self.model.reproduce(c, return_info=True)
+        members = info.get("mode_members")
+        return X, None if members is None else tuple(int(i) for i in members)
 
     def constraints(self, obs: np.ndarray) -> dict[int, np.ndarray]:
         """The plan's constraints ``{index: point (3,)}`` from a reset observation ``(39,)``."""
@@ -529,7 +654,12 @@ class PlanFollower:
         return c
 
     def reset(self, obs: np.ndarray) -> None:
-        X = self.model.reproduce(self.constraints(np.asarray(obs, dtype=np.float64)))
+        obs = np.asarray(obs, dtype=np.float64)
+        self.timing(self.demos)
+        X, members = self.reproduce(obs)
+        if members is not None and len(members) < len(self.demos.successful_episodes()):
+            self.timing(self.demos.mode(members))   # the chosen mode's own timing, then plan again
+            X, _ = self.reproduce(obs)
         self.plan = X.detach().cpu().numpy() if hasattr(X, "detach") else np.asarray(X)
         if not np.all(np.isfinite(self.plan)):
             raise RuntimeError("the planner returned a non-finite plan")
