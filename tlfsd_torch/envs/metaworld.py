@@ -361,7 +361,6 @@ def route_controller(task: MetaWorldTask, route: str, clearance: float, gain: fl
     lo, hi = WALL_BOX
     sign = -1.0 if route == "low" else 1.0
     gate_x = lo[0] - clearance if route == "low" else hi[0] + clearance
-    expert = _quiet(_expert(task))
 
     def clear(x: float) -> bool:   # past the gate in x (within 5 mm)
         return sign * (x - gate_x) >= -0.005
@@ -377,6 +376,7 @@ def route_controller(task: MetaWorldTask, route: str, clearance: float, gain: fl
             return np.r_[np.clip(gain * (target - hand), -1, 1), 0.0]
         return act
 
+    expert = _quiet(_expert(task))
     held = {"steps": 0}   # steps since the puck was first held (it is held from then on)
 
     def push(obs: np.ndarray, k: int) -> np.ndarray:
@@ -624,17 +624,25 @@ class PlanFollower:
         if (horizon is not None and int(horizon) < 1) or self.gain <= 0:
             raise InputError(f"horizon and gain must be positive, got {horizon!r}, {gain!r}")
         self.with_info = "return_info" in inspect.signature(model.reproduce).parameters
-        self.timing(demos)
+        self.n_successful = len(demos.successful_episodes())
+        # timings per mode (member tuple; None: the whole set), each computed from its demos once
+        self.timings: dict[tuple[int, ...] | None, tuple] = {None: self.timing(demos)}
+        self.horizon, self.profile, self.via, self.goal_offset = self.timings[None]
         self.plan: np.ndarray | None = None
         self.phase = 0.0
 
-    def timing(self, demos: MetaWorldDemos) -> None:
-        """Take the horizon (steps), gripper profile, via points and goal offset from ``demos``."""
+    def timing(self, demos: MetaWorldDemos) -> tuple[int, np.ndarray, list, np.ndarray]:
+        """The horizon (steps), gripper profile, via points and goal offset ``demos`` give."""
         h = self.fixed_horizon
-        self.horizon = int(h) if h is not None else max(1, round(demos.mean_steps()))
-        self.profile = demos.gripper_profile()
-        self.via = demos.via_points() if TASKS[demos.task].via_object else []
-        self.goal_offset = demos.goal_offset()
+        horizon = int(h) if h is not None else max(1, round(demos.mean_steps()))
+        via = demos.via_points() if TASKS[demos.task].via_object else []
+        return horizon, demos.gripper_profile(), via, demos.goal_offset()
+
+    def use_timing(self, members: tuple[int, ...] | None) -> None:
+        """Play plans with the timing of the mode ``members`` (``None``: the whole successful set)."""
+        if members not in self.timings:
+            self.timings[members] = self.timing(self.demos.mode(members))
+        self.horizon, self.profile, self.via, self.goal_offset = self.timings[members]
 
     def reproduce(self, obs: np.ndarray) -> tuple[Any, tuple[int, ...] | None]:
         """The model's plan for ``obs`` and the successful demos it came from (``None``: unknown)."""
@@ -655,10 +663,10 @@ class PlanFollower:
 
     def reset(self, obs: np.ndarray) -> None:
         obs = np.asarray(obs, dtype=np.float64)
-        self.timing(self.demos)
+        self.use_timing(None)
         X, members = self.reproduce(obs)
-        if members is not None and len(members) < len(self.demos.successful_episodes()):
-            self.timing(self.demos.mode(members))   # the chosen mode's own timing, then plan again
+        if members is not None and len(members) < self.n_successful:
+            self.use_timing(members)   # the chosen mode's own timing, then plan again
             X, _ = self.reproduce(obs)
         self.plan = X.detach().cpu().numpy() if hasattr(X, "detach") else np.asarray(X)
         if not np.all(np.isfinite(self.plan)):
