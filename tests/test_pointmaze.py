@@ -129,3 +129,16 @@ def test_bad_arguments_raise_input_errors(task, demos, model):
         task.step(np.array([np.nan, 0.0]))
     with pytest.raises(ValueError):  # InputError is a ValueError
         task.run(pm.straight_controller(), 0, settle=-1)
+
+
+def test_tlfsd_plans_from_the_whole_bundle_of_people(task, demos):
+    # the default people go round the U in one bundle: the whole set's plan runs among them, so
+    # TLFSD plans from all of them (a corner-cutting pair chosen by the relative hazard score
+    # touched a wall in 44% of the episodes), like successful-only
+    model = TLFSD().fit(demos.successful, demos.failed)
+    cons = [pm.MazePlanFollower.constraints(task.reset(seed)) for seed in range(40)]
+    batch = {k: torch.tensor(np.stack([c[k] for c in cons])) for k in (0, -1)}
+    X, info = model.reproduce(batch, return_info=True)
+    assert all(tuple(m) == tuple(range(5)) for m in info["mode_members"])
+    X_so = TLFSD().fit(demos.successful).reproduce(batch)
+    torch.testing.assert_close(X, X_so, rtol=0, atol=1e-9)

@@ -26,7 +26,8 @@ from torch import Tensor
 from .discovery import ModePartition, discover_modes
 
 __all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
-           "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK"]
+           "among_demos",
+           "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS"]
 
 # a spatial subsample of the hazard is enough for the mode score
 HAZARD_POINTS = 24
@@ -34,6 +35,8 @@ HAZARD_POINTS = 24
 HAZARD_PAIRS = 1 << 25
 # entries of one block of a distance matrix (32 MiB in float64)
 DISTANCE_BLOCK = 1 << 22
+# the whole set is kept where its solution is this many times nearer a demo than the hazard (select_mode)
+AMONG_DEMOS = 2.0
 
 
 def discover(S: Tensor, selection: str) -> ModePartition | None:
@@ -153,7 +156,8 @@ def hazard_points(S: Tensor, F: Tensor, max_pairs: int = HAZARD_PAIRS, block: in
     return hz[farthest_points(hz, HAZARD_POINTS, int(dk.argmax()))]
 
 
-def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_size: Tensor) -> Tensor:
+def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_size: Tensor,
+                successful: Tensor | None = None) -> Tensor:
     """Among candidate modes, the one whose success-only solution keeps farthest from the hazard.
 
     Parameters
@@ -166,15 +170,30 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
         ``(H, n)`` hazard points (:func:`hazard_points`).
     mode_size : Tensor
         ``(C,)`` number of demos of every candidate.
+    successful : Tensor, optional
+        ``(M, T, n)`` the resampled successful demos (candidate 0 is all of them). Given, the whole
+        set is kept wherever its solution runs where the demos went (below).
 
     Returns
     -------
     Tensor
-        ``(R,)`` long: the chosen candidate. Score: the 10% quantile over (a subsample of) time of
-        the distance to the nearest hazard point, so that the closest approaches count. The
-        largest mode whose score is within 80% of the best wins (more demos, better statistics; a
-        mode is split off only when the whole set's reproduction runs clearly closer to the
-        hazard).
+        ``(R,)`` long: the chosen candidate.
+
+        1. *The whole set where it runs among the demos.* At (a subsample of) the phases, the
+           whole set's solution is compared with the nearest successful demo *at the same phase*
+           (``d_s``) and the nearest hazard point (``d_h``); where ``d_h >= 2 d_s`` at 90% of
+           the phases (:data:`AMONG_DEMOS`), candidate 0 wins. Why: the relative score below
+           cannot tell one bundle of demos with a stray one from two ways round an obstacle
+           with the mean between them (both put a subset ahead of the whole set); the mean of
+           two ways round runs where no demo went, and there the failures are about as near as
+           the demos (measured on ``heldout.py``'s multimodal tasks whose whole-set
+           reproduction hits the box: at most 1.4), while a bundle's mean keeps among its demos
+           (PointMaze's round-the-U people: 2.7 and more, where the relative score took a
+           corner-cutting pair in a third of the episodes).
+        2. Otherwise the score: the 10% quantile over the phases of the distance to the nearest
+           hazard point, so that the closest approaches count. The largest mode whose score is
+           within 80% of the best wins (more demos, better statistics; a mode is split off only
+           when the whole set's reproduction runs clearly closer to the hazard).
     """
     C = B0.shape[0]
     R = cv.shape[0]
@@ -196,4 +215,25 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     # in float32 that sum drops the score)
     size = torch.where(near, mode_size[:, None].to(score.dtype), torch.full_like(score, -math.inf))
     largest = near & (size == size.amax(0, keepdim=True))
-    return torch.where(largest, score, torch.full_like(score, -math.inf)).argmax(0)
+    chosen = torch.where(largest, score, torch.full_like(score, -math.inf)).argmax(0)
+    if successful is None:
+        return chosen
+    among = among_demos(X.reshape(C, Ts, R, n)[0] + centre, successful[:, ::step], d[0])
+    return torch.where(among, torch.zeros_like(chosen), chosen)
+
+
+def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = None) -> Tensor:
+    """Whether a solution runs where the successful demos went rather than where the failures did.
+
+    ``X (Ts, R, n)``: ``R`` solutions at ``Ts`` phases; ``S (M, Ts, n)``: the successful demos at
+    the same phases; ``d_hazard (Ts, R)``: each point's distance to the nearest hazard point.
+    Returns ``(R,)`` bool: at 90% of the phases the nearest demo at that phase is at most
+    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`). Memory is bounded by
+    :data:`DISTANCE_BLOCK` per phase (:func:`nearest_distances`).
+    """
+    ratio = AMONG_DEMOS if ratio is None else float(ratio)
+    d_s = torch.stack([nearest_distances(X[k], S[:, k]) for k in range(X.shape[0])])  # (Ts, R)
+    # finite where d_s = 0 (through a demo point), so that the quantile's interpolation stays a number
+    big = torch.finfo(d_s.dtype).max
+    rel = (d_hazard / d_s.clamp_min(torch.finfo(d_s.dtype).tiny)).clamp(max=big)
+    return rel.quantile(0.1, dim=0) >= ratio

@@ -116,7 +116,7 @@ def solve(problem: Problem, constraints: Any, overrides: dict | None = None) -> 
     else:
         cv = cons.value.reshape(R, -1)  # (R, k n)
         mode = select_mode(plan.basis0[:, 0], plan.basisK[:, 0], cv, problem.state.hazard,
-                           problem.state.encodings.mode_size)
+                           problem.state.encodings.mode_size, problem.state.successful)
         grid = budget_choice(plan, mode, cv, problem.config, problem.state.tube2)
         X = affine(plan.basis0, plan.basisK, mode, grid, cv)
         cand = mode

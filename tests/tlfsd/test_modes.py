@@ -1,0 +1,73 @@
+"""The mode choice (tlfsd_torch.tlfsd.modes.select_mode, among_demos) against direct computations."""
+
+
+import numpy as np
+import torch
+
+from tlfsd_torch.tlfsd.modes import AMONG_DEMOS, among_demos, select_mode
+
+
+def _direct_q10(X, S, d_h):
+    """By loops in numpy, per solution: the 10% quantile over the phases of d_hazard / d_nearest_demo."""
+    X, S, d_h = X.numpy(), S.numpy(), d_h.numpy()
+    out = []
+    for r in range(X.shape[1]):
+        rel = []
+        for k in range(X.shape[0]):
+            d_s = min(np.linalg.norm(X[k, r] - S[m, k]) for m in range(S.shape[0]))
+            rel.append(d_h[k, r] / d_s)
+        out.append(np.quantile(rel, 0.1))
+    return np.array(out)
+
+
+def test_among_demos_equals_a_direct_loop():
+    g = torch.Generator().manual_seed(3)
+    X = torch.randn(20, 30, 3, generator=g, dtype=torch.float64)
+    S = torch.randn(6, 20, 3, generator=g, dtype=torch.float64)
+    d_h = torch.rand(20, 30, generator=g, dtype=torch.float64) * 4
+    q10 = _direct_q10(X, S, d_h)
+    for ratio in (np.median(q10), np.quantile(q10, 0.2), np.quantile(q10, 0.8), AMONG_DEMOS):
+        np.testing.assert_array_equal(among_demos(X, S, d_h, ratio).numpy(), q10 >= ratio)
+    assert 0 < (q10 >= np.median(q10)).sum() < 30
+    # a solution on a demo is among the demos wherever the hazard is not
+    X[:, 0] = S[0]
+    assert bool(among_demos(X, S, d_h + 1e-3)[0])
+
+
+def _lines(heights, T=50):
+    """2-D paths from x = 0 to 1 at the given heights: ``(len(heights), T, 2)``."""
+    t = torch.linspace(0, 1, T, dtype=torch.float64)
+    return torch.stack([torch.stack([t, torch.full_like(t, h)], -1) for h in heights])
+
+
+def _choose(S, members, hazard):
+    """select_mode on candidates whose solutions are their members' mean paths (no constraints)."""
+    B0 = torch.stack([S[list(m)].mean(0) for m in members])  # (C, T, n)
+    BK = torch.zeros(*B0.shape, 2, dtype=S.dtype)
+    sizes = torch.tensor([len(m) for m in members])
+    return int(select_mode(B0, BK, torch.zeros(1, 2, dtype=S.dtype), hazard, sizes, S)[0])
+
+
+def test_whole_bundle_is_kept_where_the_relative_score_would_split_it():
+    # four people close together above the hazard and one higher: the relative score takes the
+    # pair of the two highest, but the whole set's mean runs among the people
+    S = _lines([1.0, 1.05, 1.1, 1.15, 1.6])
+    members = [(0, 1, 2, 3, 4), (3, 4), (0,), (1,), (2,), (3,), (4,)]
+    hazard = torch.tensor([[0.2, 0.0], [0.5, 0.0], [0.8, 0.0]], dtype=torch.float64)
+    sizes = torch.tensor([len(m) for m in members])
+    B0 = torch.stack([S[list(m)].mean(0) for m in members])
+    BK = torch.zeros(*B0.shape, 2, dtype=S.dtype)
+    cv = torch.zeros(1, 2, dtype=S.dtype)
+    assert int(select_mode(B0, BK, cv, hazard, sizes)[0]) != 0  # the relative rule alone splits it
+    assert _choose(S, members, hazard) == 0
+
+
+def test_two_ways_round_are_still_split():
+    # two people above the hazard and two below: the whole set's mean runs through the hazard
+    S = _lines([1.0, 1.1, -1.0, -1.1])
+    members = [(0, 1, 2, 3), (0, 1), (2, 3), (0,), (1,), (2,), (3,)]
+    hazard = torch.tensor([[0.2, 0.0], [0.5, 0.02], [0.8, -0.02]], dtype=torch.float64)
+    assert _choose(S, members, hazard) in (1, 2)
+    # the ratio is unitless: the same choice at another scale
+    assert _choose(S * 1e3, members, hazard * 1e3) in (1, 2)
+    assert AMONG_DEMOS > 1
