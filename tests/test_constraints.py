@@ -66,3 +66,16 @@ def test_parse_errors_and_negative_indices():
         parse_constraints({0: [np.nan, 0.0]}, 10, 2)
     with pytest.raises(ConstraintError, match="dict"):
         parse_constraints([0, 1], 10, 2)
+    with pytest.raises(ConstraintError, match="not an array of numbers"):
+        parse_constraints({0: ["a", "b"]}, 10, 2)
+    with pytest.raises(ConstraintError, match="not an array of numbers"):
+        parse_constraints({0: [[0.0, 1.0], [2.0]]}, 10, 2)
+
+
+def test_python_lists_are_parsed_in_float64_not_through_float32():
+    c = parse_constraints({0: [0.1, 1 / 3], -1: [[1e-9, 2.0]], 5: np.float32([0.1, 0.2])}, 10, 2)
+    assert c.value.dtype == torch.float64
+    assert c.value[0, 0].tolist() == [0.1, 1 / 3]  # exact, as Python holds them
+    assert c.value[0, 2].tolist() == [1e-9, 2.0]
+    assert c.value[0, 1].tolist() == [float(np.float32(0.1)), float(np.float32(0.2))]  # float32 given: kept
+    assert parse_constraints({0: [1, 2]}, 10, 2, dtype=torch.float32).value.dtype == torch.float32

@@ -69,8 +69,15 @@ def parse_constraints(constraints: Any, T: int, n: int, *, dtype=torch.float64, 
         i = i % T
         if i in items:
             raise ConstraintError(f"time index {i} is constrained twice (indices {sorted(constraints)} overlap)")
-        val = torch.as_tensor(v.detach() if isinstance(v, Tensor) and not v.requires_grad else v)
-        val = val.to(dtype=dtype, device=device)
+        if isinstance(v, Tensor):
+            val = (v if v.requires_grad else v.detach()).to(dtype=dtype, device=device)
+        else:
+            # parsed straight into ``dtype``: without it a Python list goes through torch's default
+            # float32 first and 0.1 comes back as 0.10000000149
+            try:
+                val = torch.as_tensor(v, dtype=dtype, device=device)
+            except (TypeError, ValueError, RuntimeError) as e:
+                raise ConstraintError(f"constraint at index {k} is not an array of numbers: {e}") from e
         if val.ndim == 0 or val.shape[-1] != n or val.ndim > 2:
             raise ConstraintError(
                 f"constraint at index {k} has shape {tuple(val.shape)}; expected ({n},) or (B, {n}) "
