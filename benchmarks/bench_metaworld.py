@@ -52,7 +52,7 @@ from tlfsd_torch.policies import GMRMeanPlanner  # noqa: E402
 
 METAWORLD = ("reach-wall-v3", "push-wall-v3", "pick-place-wall-v3")
 MAZE = "pointmaze-umaze"
-DEFAULT_TASKS = ("reach-wall-v3", "push-wall-v3", MAZE)
+DEFAULT_TASKS = ("reach-wall-v3", "push-wall-v3", "pick-place-wall-v3", MAZE)
 METHODS = ("tlfsd", "successful_only", "gmr_mean", "straight", "bc_mlp", "expert")
 
 

@@ -121,16 +121,30 @@ def test_tlfsd_plan_reaches_the_goal(reach, reach_demos):
 def test_push_via_points_and_gripper_profile():
     task = mw.MetaWorldTask("push-wall-v3")
     demos = mw.demonstrations(task, n_successful=2, n_failed=1, seed=1000, demonstrator="expert")
-    (p_hover, hover), (p_grasp, grasp) = demos.via_points()
+    (p_hover, hover), (p_grasp, grasp) = demos.via_points(approach=())
     assert 0 < p_hover < p_grasp < 1
     assert abs(grasp[2]) < 0.06 and hover[2] > grasp[2] + 0.03   # over the puck, then down to it
+    # the approach points: each demo's hand f of the way (in its own steps) from hover to grasp
+    via = demos.via_points(approach=(0.5, 0.75))
+    assert [p for p, _ in via][0] == p_hover and via[-1][0] == p_grasp
+    np.testing.assert_array_equal(via[0][1], hover)
+    np.testing.assert_array_equal(via[-1][1], grasp)
+    eps = demos.successful_episodes()
+    for (p, off), f in zip(via[1:3], (0.5, 0.75), strict=True):
+        ks = [int(round(h + f * (g - h))) for h, g in (demos.event_steps(e) for e in eps)]
+        assert p == pytest.approx(np.mean([k / len(e.gripper) for k, e in zip(ks, eps, strict=True)]), abs=1e-15)
+        np.testing.assert_allclose(off, np.mean([e.hand[k] - e.obj[0] for k, e in zip(ks, eps, strict=True)], axis=0),
+                                   rtol=0, atol=1e-15)
+        assert p_hover < p < p_grasp
+    with pytest.raises(InputError, match="approach"):
+        demos.via_points(approach=(1.0,))
     prof = demos.gripper_profile(201)
     s = np.linspace(0, 1, 201)
     assert prof[s < p_hover * 0.5].max() == 0.0 and prof[s > p_grasp].min() > 0.3
     policy = mw.PlanFollower(TLFSD(resample="time").fit(demos.successful), demos)
     obs = task.reset(5)
     c = policy.constraints(obs)
-    assert len(c) == 4
+    assert len(c) == 4 + len(mw.APPROACH)
     np.testing.assert_allclose(c[int(round(p_grasp * 99))], obs[4:7] + grasp)
 
 

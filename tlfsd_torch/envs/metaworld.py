@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import inspect
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -65,6 +65,8 @@ Controller = Callable[[np.ndarray, int], np.ndarray]
 Demonstrator = Literal["expert", "careful", "crowd"]
 
 GAIN = 25.0  # the P-controller's gain: 11 mm mean tracking error, < 5 mm at the goal
+# fractions of the way from hover to grasp where the plan is also pinned in the object's frame (via_points)
+APPROACH = (0.5, 0.75, 0.9)
 
 
 @dataclass(frozen=True)
@@ -442,7 +444,7 @@ class MetaWorldDemos(LabelledDemos):
         """Mean number of steps of the successful demonstrations."""
         return float(np.mean([len(e.gripper) for e in self.successful_episodes()]))
 
-    def _events(self, e: Episode) -> tuple[int, int]:
+    def event_steps(self, e: Episode) -> tuple[int, int]:
         """The hover and grasp steps of a demo (see :meth:`via_points`)."""
         # the object settles onto the table over the first steps (by ~4 mm): it has moved when it
         # has slid 3 mm, or risen 5 mm above where it rests
@@ -462,20 +464,37 @@ class MetaWorldDemos(LabelledDemos):
         eps = self.successful_episodes()
         if not TASKS[self.task].via_object:
             return eps, np.zeros((len(eps), 0), dtype=np.int64), np.zeros(0)
-        steps = np.array([self._events(e) for e in eps])
+        steps = np.array([self.event_steps(e) for e in eps])
         return eps, steps, (steps / np.array([len(e.gripper) for e in eps])[:, None]).mean(axis=0)
 
-    def via_points(self) -> list[tuple[float, np.ndarray]]:
-        """Where the successful demos take the object, as ``[(phase, offset (3,)), ...]``.
+    def via_points(self, approach: Sequence[float] = APPROACH) -> list[tuple[float, np.ndarray]]:
+        """Where the successful demos take the object, as ``[(phase, offset (3,)), ...]`` in phase order.
 
         Two events per demo: the hand arriving over the object (from this step on it stays within
-        2 cm of it in x-y) and the grasp (the last step before the object has moved 3 mm). Phase =
-        step / steps, averaged over the demos; offset = hand minus the object's start, averaged.
-        Empty for a task without an object to take.
+        2 cm of it in x-y) and the grasp (the last step before the object has moved 3 mm); and
+        between them, at each fraction ``f`` of ``approach`` (in ``(0, 1)``), the step ``f`` of the
+        way from the demo's hover to its grasp. Phase = step / steps, averaged over the demos;
+        offset = hand minus the object's start, averaged. Empty for a task without an object to
+        take.
+
+        Why the approach points: pinned only at hover and grasp, the plan between them is the
+        demos' mean *absolute* descent, which for a puck elsewhere bends the hand off it; the
+        fingers then land on the puck and knock it (push-wall: 21 of 40 episodes, 52% success;
+        with ``APPROACH`` 88%, and pick-place-wall 0/30 -> 15/30, session 9).
         """
+        fr = [float(f) for f in approach]
+        if any(not 0.0 < f < 1.0 for f in fr):
+            raise InputError(f"approach fractions must lie in (0, 1), got {tuple(approach)!r}")
         eps, steps, mean = self._phases()
-        return [(float(mean[j]), np.mean([e.hand[i[j]] - e.obj[0] for e, i in zip(eps, steps, strict=True)], axis=0))
-                for j in range(mean.size)]
+        if mean.size == 0:
+            return []
+        fr = sorted(set(fr))
+        at = np.array([[i[0] + f * (i[1] - i[0]) for f in [0.0, *fr, 1.0]] for i in steps])  # (M, E) steps
+        at = np.rint(at).astype(np.int64)
+        lengths = np.array([len(e.gripper) for e in eps])[:, None]
+        phases = (at / lengths).mean(axis=0)
+        return [(float(phases[j]), np.mean([e.hand[k[j]] - e.obj[0] for e, k in zip(eps, at, strict=True)], axis=0))
+                for j in range(at.shape[1])]
 
     def gripper_profile(self, n: int = 201) -> np.ndarray:
         """Mean gripper effort of the successful demos over ``n`` uniform phases, ``(n,)``.
@@ -591,9 +610,9 @@ def behaviour_cloning_pairs(demos: MetaWorldDemos) -> tuple[np.ndarray, np.ndarr
 class PlanFollower:
     """A planner (TLFSD, or anything with ``reproduce(constraints)`` and ``n_points``) as a MetaWorld policy.
 
-    On ``reset(obs)`` it plans the hand path ``{0: hand, i_hover: object + offset, i_grasp: object +
-    offset, -1: goal + offset}`` (via points only where the task has an object to take; offsets and
-    phases from the successful demos, :meth:`MetaWorldDemos.via_points`). ``act`` sends
+    On ``reset(obs)`` it plans the hand path ``{0: hand, i_hover: object + offset, (the approach
+    points), i_grasp: object + offset, -1: goal + offset}`` (via points only where the task has an
+    object to take; offsets and phases from the successful demos, :meth:`MetaWorldDemos.via_points`). ``act`` sends
     ``clip(gain (plan(phase) - hand), -1, 1)`` and the demonstrated gripper effort at ``phase``.
 
     Where the model reproduces from a mode of the successful set (TLFSD's ``info["mode_members"]``,
@@ -656,7 +675,7 @@ class PlanFollower:
     def constraints(self, obs: np.ndarray) -> dict[int, np.ndarray]:
         """The plan's constraints ``{index: point (3,)}`` from a reset observation ``(39,)``."""
         c = {0: obs[0:3].copy(), -1: obs[36:39] + self.goal_offset}
-        for phase, offset in self.via:
+        for phase, offset in self.via:  # in phase order: where two fall on one plan point, the later wins
             i = min(max(int(round(phase * (self.T - 1))), 1), self.T - 2)
             c[i] = obs[4:7] + offset
         return c
