@@ -19,6 +19,7 @@ with the fixed layout seeds ``0 .. N-1`` (the demos use seeds from ``--demo-seed
 Success is what labels the demos: MetaWorld's success within 500 steps and no wall contact;
 PointMaze's success within 300 steps. Every model uses the library's defaults; MetaWorld fits with
 ``resample="time"`` because the plan is played back in time against the gripper profile.
+``--smoothness S`` fits both TLFSD models with that smoothness instead (a comparison, not the default).
 
 Prints a table (success, env success without the contact rule, wall contacts, demos, wall time)
 and writes ``--json PATH`` as ``{task: {method: success_rate}}`` (``--details PATH``: everything).
@@ -69,15 +70,16 @@ def _bc(pairs: Any) -> Any:
     return make
 
 
-def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int, demonstrator: str = "expert"
-                    ) -> tuple[Any, Any, dict]:
+def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int, demonstrator: str = "expert",
+                    settings: dict | None = None) -> tuple[Any, Any, dict]:
     """The task, its demos, and a controller factory per method."""
     from tlfsd_torch.envs import metaworld as mw
 
     task = mw.MetaWorldTask(name)
     demos = mw.demonstrations(task, n_s, n_f, seed=demo_seed, demonstrator=demonstrator)
-    full = TLFSD(resample="time").fit(demos.successful, demos.failed)
-    so = TLFSD(resample="time").fit(demos.successful)
+    settings = settings or {}
+    full = TLFSD(resample="time", **settings).fit(demos.successful, demos.failed)
+    so = TLFSD(resample="time", **settings).fit(demos.successful)
     bc = _bc(lambda: mw.behaviour_cloning_pairs(demos))
     return task, demos, {
         "tlfsd": lambda: mw.PlanFollower(full, demos),
@@ -89,13 +91,14 @@ def setup_metaworld(name: str, n_s: int, n_f: int, demo_seed: int, demonstrator:
     }
 
 
-def setup_maze(n_s: int, n_f: int, demo_seed: int) -> tuple[Any, Any, dict]:
+def setup_maze(n_s: int, n_f: int, demo_seed: int, settings: dict | None = None) -> tuple[Any, Any, dict]:
     from tlfsd_torch.envs import pointmaze as pm
 
     task = pm.PointMazeTask()
     demos = pm.maze_demonstrations(task, n_s, n_f, seed=demo_seed)
-    full = TLFSD().fit(demos.successful, demos.failed)
-    so = TLFSD().fit(demos.successful)
+    settings = settings or {}
+    full = TLFSD(**settings).fit(demos.successful, demos.failed)
+    so = TLFSD(**settings).fit(demos.successful)
 
     def pairs() -> tuple[np.ndarray, np.ndarray]:   # (observation (6,), action (2,)) of the successful demos
         eps = [e for e in demos.episodes if e.label]
@@ -145,6 +148,8 @@ def main(argv: list[str] | None = None) -> dict:
                     help="MetaWorld's demos: the scripted expert, a careful person (the expert's route "
                          "with a 0-6 cm margin), or a crowd (over the wall or round either end, 0-10 cm "
                          "margins); see metaworld.demonstrations")
+    ap.add_argument("--smoothness", type=float, default=None,
+                    help="TLFSD's smoothness for both TLFSD models (default: the library's)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--details", type=Path, default=None)
     ap.add_argument("--export", type=Path, default=None,
@@ -157,14 +162,16 @@ def main(argv: list[str] | None = None) -> dict:
     cap = int(args.mem_gb * 2**30)
     resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
     methods = [m for m in args.methods.split(",") if m]
+    settings = {} if args.smoothness is None else {"smoothness": args.smoothness}
     out: dict[str, dict[str, float]] = {}
     details: dict[str, dict] = {}
     for name in [t for t in args.tasks.split(",") if t]:
         t0 = time.perf_counter()
         if name == MAZE:
-            task, demos, makers = setup_maze(args.successful, args.failed, args.demo_seed)
+            task, demos, makers = setup_maze(args.successful, args.failed, args.demo_seed, settings)
         elif name in METAWORLD:
-            task, demos, makers = setup_metaworld(name, args.successful, args.failed, args.demo_seed, args.demonstrator)
+            task, demos, makers = setup_metaworld(name, args.successful, args.failed, args.demo_seed,
+                                                  args.demonstrator, settings)
         else:
             raise SystemExit(f"unknown task {name!r}")
         setup_s = time.perf_counter() - t0
@@ -172,7 +179,7 @@ def main(argv: list[str] | None = None) -> dict:
             _export(name, demos, args.export / name)
         n_s = sum(demos.labels)
         details[name] = {"demos": {"successful": n_s, "failed": len(demos) - n_s, "kinds": list(demos.kinds)},
-                         "setup_s": setup_s, "methods": {}}
+                         "setup_s": setup_s, "settings": settings, "methods": {}}
         out[name] = {}
         for m in methods:
             if m not in makers:

@@ -33,3 +33,13 @@ def test_bench_writes_task_method_rates(tmp_path):
     d = json.loads(details.read_text())
     assert d["reach-wall-v3"]["demos"] == {"successful": 3, "failed": 3, "kinds": d["reach-wall-v3"]["demos"]["kinds"]}
     assert "| reach-wall-v3 | 3 + 3 |" in r.stdout
+
+
+def test_bench_fits_with_a_given_smoothness(tmp_path):
+    details = tmp_path / "details.json"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, str(BENCH), "--episodes", "1", "--tasks", "pointmaze-umaze",
+                        "--methods", "tlfsd", "--smoothness", "0.002", "--details", str(details)],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(details.read_text())["pointmaze-umaze"]["settings"] == {"smoothness": 0.002}
