@@ -171,6 +171,27 @@ def test_bad_arguments(reach, reach_demos):
         reach.step(np.array([np.nan, 0, 0, 0]))
     with pytest.raises(InputError):
         mw.PlanFollower(TLFSD(resample="time").fit(reach_demos.successful), reach_demos, gain=-1.0)
+    with pytest.raises(InputError, match="lead"):
+        mw.PlanFollower(TLFSD(resample="time").fit(reach_demos.successful), reach_demos, lead=-1.0)
+
+
+def test_follower_steers_at_the_plan_ahead_by_the_controllers_lag(reach, reach_demos):
+    model = TLFSD(resample="time").fit(reach_demos.successful)
+    f = mw.PlanFollower(model, reach_demos)
+    assert f.lead == pytest.approx(1.0 / (mw.GAIN * mw.MOCAP_STEP)) == pytest.approx(4.0)
+    obs = reach.reset(3)
+    f.reset(obs)
+    for k in (0, 10, f.horizon - 2, f.horizon + 5):
+        want = np.clip(mw.GAIN * (f.target((k + 1 + 4.0) / f.horizon) - obs[0:3]), -1, 1)
+        np.testing.assert_allclose(f.act(obs, k)[:3], want, rtol=0, atol=1e-12)
+    # steered ahead, the hand is where the plan is at the clock (the gripper's time): tracking
+    # error 25.6 -> 8.1 mm over 20 reach episodes (session 9); here one episode, at least halved
+    def tracking_error(follower):
+        ep = reach.run(follower, 3)
+        K = min(len(ep.hand) - 1, follower.horizon)
+        return np.mean([np.linalg.norm(ep.hand[k] - follower.target(k / follower.horizon)) for k in range(1, K + 1)])
+
+    assert tracking_error(f) < 0.5 * tracking_error(mw.PlanFollower(model, reach_demos, lead=0))
 
 
 def test_route_controller_goes_round_either_end(reach):

@@ -39,6 +39,7 @@ Units: metres (MetaWorld's world frame) and env steps (``frame_skip = 5`` physic
 from __future__ import annotations
 
 import inspect
+import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,7 +54,7 @@ from .rollout import rollout
 
 __all__ = ["TASKS", "MetaWorldTask", "Episode", "MetaWorldDemos", "demonstrations", "PlanFollower",
            "expert_controller", "straight_controller", "careless_expert", "export_metaworld_demos", "WALL_BOX",
-           "bc_features", "behaviour_cloning_pairs", "ROUTES", "route_controller"]
+           "bc_features", "behaviour_cloning_pairs", "ROUTES", "route_controller", "GAIN", "MOCAP_STEP", "APPROACH"]
 
 #: the wall box ``(low, high)`` in metres, the same in every wall task
 WALL_BOX = (np.array([-0.02, 0.74, 0.0]), np.array([0.22, 0.76, 0.12]))
@@ -65,6 +66,7 @@ Controller = Callable[[np.ndarray, int], np.ndarray]
 Demonstrator = Literal["expert", "careful", "crowd"]
 
 GAIN = 25.0  # the P-controller's gain: 11 mm mean tracking error, < 5 mm at the goal
+MOCAP_STEP = 0.01  # metres of hand (mocap) motion per step for an action of 1
 # fractions of the way from hover to grasp where the plan is also pinned in the object's frame (via_points)
 APPROACH = (0.5, 0.75, 0.9)
 
@@ -622,7 +624,14 @@ class PlanFollower:
 
     The phase advances by ``1 / horizon`` per step: the plan plays in the demonstrations' time.
     (Phase stopping, slowing the phase while the hand lags, was tried: it stalls a hand that drags
-    the puck; push-wall went from 12/20 to 3/20.)
+    the puck; push-wall went from 12/20 to 3/20.) The hand is steered at the plan ``lead`` steps
+    ahead: a P-controller moving ``gain * MOCAP_STEP`` of the error per step trails a target
+    moving at constant speed by ``1 / (gain * MOCAP_STEP) - 1`` steps, and the hand trails its
+    mocap by about one more: the default lead ``1 / (gain * MOCAP_STEP)`` (4 steps at the default
+    gain) gave the smallest tracking error of leads 0-6 on all three wall tasks (reach 25.6 -> 8.1
+    mm, push 22.0 -> 6.0, pick-place 32.7 -> 8.9; 20 episodes each, session 9). Without it the
+    hand was 3 cm above the puck when the demonstrated gripper profile closed the fingers
+    (pick-place-wall 43% -> 87%, push-wall 87% -> 100% on 30 episodes).
 
     Parameters
     ----------
@@ -634,14 +643,21 @@ class PlanFollower:
         Steps to play the plan over at full speed; default the successful demos' mean length.
     gain : float
         The P-controller's gain (action per metre).
+    lead : float, optional
+        Steps the steered-at point runs ahead of the clock (the gripper follows the clock);
+        default ``1 / (gain * MOCAP_STEP)``, the controller's lag; 0: none.
     """
 
-    def __init__(self, model: Any, demos: MetaWorldDemos, *, horizon: int | None = None, gain: float = GAIN):
+    def __init__(self, model: Any, demos: MetaWorldDemos, *, horizon: int | None = None, gain: float = GAIN,
+                 lead: float | None = None):
         self.model, self.demos, self.fixed_horizon = model, demos, horizon
         self.T = int(model.n_points)
         self.gain = float(gain)
-        if (horizon is not None and int(horizon) < 1) or self.gain <= 0:
+        if (horizon is not None and int(horizon) < 1) or not self.gain > 0:
             raise InputError(f"horizon and gain must be positive, got {horizon!r}, {gain!r}")
+        self.lead = 1.0 / (self.gain * MOCAP_STEP) if lead is None else float(lead)
+        if not (math.isfinite(self.lead) and self.lead >= 0):
+            raise InputError(f"lead must be a finite number of steps >= 0, got {lead!r}")
         self.with_info = "return_info" in inspect.signature(model.reproduce).parameters
         self.n_successful = len(demos.successful_episodes())
         # timings per mode (member tuple; None: the whole set), each computed from its demos once
@@ -705,4 +721,5 @@ class PlanFollower:
         hand = obs[0:3]
         self.phase = min((k + 1) / self.horizon, 1.0)
         grip = float(np.interp(self.phase, np.linspace(0, 1, len(self.profile)), self.profile))
-        return np.r_[np.clip(self.gain * (self.target(self.phase) - hand), -1, 1), grip]
+        ahead = self.target((k + 1 + self.lead) / self.horizon)  # target() clamps to the plan's end
+        return np.r_[np.clip(self.gain * (ahead - hand), -1, 1), grip]
