@@ -4,7 +4,10 @@ Fits both models on the same labelled demos (5 + 5, :func:`tlfsd_torch.envs.meta
 library defaults with ``resample="time"``), follows each with the P-controller on evaluation seeds
 ``0 .. n-1``, and draws the executed hand paths with the wall: for reach-wall-v3 in 3-D and from the
 side (y-z), for push-wall-v3 in 3-D and from above (x-y, where the push goes round the wall's end).
-A path drawn dashed failed (no success, or it touched the wall).
+The third row is push-wall-v3 with demos from a crowd (``demonstrator="crowd"``, demo seed 2000:
+people take the puck round either end of the wall), where successful-only averages the two ends
+into the wall and TLFSD plans from one end's demos. A path drawn dashed failed (no success, or it
+touched the wall).
 
     python examples/metaworld_wall.py --out out --n 12
 
@@ -35,16 +38,16 @@ def _box_faces(lo, hi):
     return [c[list(f)] for f in idx]
 
 
-def run_task(name: str, n: int) -> dict:
+def run_task(name: str, n: int, demonstrator: str = "expert", seed: int = 1000) -> dict:
     task = mw.MetaWorldTask(name)
-    demos = mw.demonstrations(task, 5, 5, seed=1000, demonstrator="expert")
+    demos = mw.demonstrations(task, 5, 5, seed=seed, demonstrator=demonstrator)
     models = {"TLFSD": TLFSD(resample="time").fit(demos.successful, demos.failed),
               "successful only": TLFSD(resample="time").fit(demos.successful)}
     runs = {k: [task.run(mw.PlanFollower(m, demos), s) for s in range(n)] for k, m in models.items()}
     return {"demos": demos, "runs": runs}
 
 
-def draw(res: dict, name: str, ax3, ax2, dims: tuple[int, int]) -> None:
+def draw(res: dict, name: str, ax3, ax2, dims: tuple[int, int]) -> None:  # name: the panels' title
     lo, hi = mw.WALL_BOX
     ax3.add_collection3d(Poly3DCollection(_box_faces(lo, hi), alpha=0.35, facecolor="grey", edgecolor="k"))
     ax2.add_patch(plt.Rectangle((lo[dims[0]], lo[dims[1]]), hi[dims[0]] - lo[dims[0]], hi[dims[1]] - lo[dims[1]],
@@ -84,14 +87,17 @@ def main() -> None:
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    fig = plt.figure(figsize=(13, 11))
-    for row, (name, dims) in enumerate((("reach-wall-v3", (1, 2)), ("push-wall-v3", (0, 1)))):
-        res = run_task(name, args.n)
-        ax3 = fig.add_subplot(2, 2, 2 * row + 1, projection="3d")
-        ax2 = fig.add_subplot(2, 2, 2 * row + 2)
-        draw(res, name, ax3, ax2, dims)
+    rows = (("reach-wall-v3", (1, 2), "expert", 1000, "reach-wall-v3"),
+            ("push-wall-v3", (0, 1), "expert", 1000, "push-wall-v3"),
+            ("push-wall-v3", (0, 1), "crowd", 2000, "push-wall-v3, a crowd's demos"))
+    fig = plt.figure(figsize=(13, 16.5))
+    for row, (name, dims, demonstrator, seed, title) in enumerate(rows):
+        res = run_task(name, args.n, demonstrator, seed)
+        ax3 = fig.add_subplot(len(rows), 2, 2 * row + 1, projection="3d")
+        ax2 = fig.add_subplot(len(rows), 2, 2 * row + 2)
+        draw(res, title, ax3, ax2, dims)
         for k, eps in res["runs"].items():
-            print(f"{name}: {k}: {sum(e.label for e in eps)}/{len(eps)} successful, "
+            print(f"{title}: {k}: {sum(e.label for e in eps)}/{len(eps)} successful, "
                   f"{sum(e.wall_contact for e in eps)} touched the wall")
     fig.tight_layout()
     fig.savefig(out / "metaworld_wall.png", dpi=110, bbox_inches="tight")
