@@ -4,7 +4,7 @@
 import numpy as np
 import torch
 
-from tlfsd_torch.tlfsd.modes import AMONG_DEMOS, among_demos, select_mode
+from tlfsd_torch.tlfsd.modes import AMONG_DEMOS, AMONG_DEMOS_MAX, among_demos, demo_cover, select_mode
 
 
 def _direct_q10(X, S, d_h):
@@ -42,10 +42,7 @@ def _lines(heights, T=50):
 
 def _choose(S, members, hazard):
     """select_mode on candidates whose solutions are their members' mean paths (no constraints)."""
-    B0 = torch.stack([S[list(m)].mean(0) for m in members])  # (C, T, n)
-    BK = torch.zeros(*B0.shape, 2, dtype=S.dtype)
-    sizes = torch.tensor([len(m) for m in members])
-    return int(select_mode(B0, BK, torch.zeros(1, 2, dtype=S.dtype), hazard, sizes, S)[0])
+    return _choose_with(S, members, hazard, S)
 
 
 def test_whole_bundle_is_kept_where_the_relative_score_would_split_it():
@@ -71,3 +68,29 @@ def test_two_ways_round_are_still_split():
     # the ratio is unitless: the same choice at another scale
     assert _choose(S * 1e3, members, hazard * 1e3) in (1, 2)
     assert AMONG_DEMOS > 1
+
+
+def test_demo_cover_is_bounded_order_free_and_keeps_the_bundle():
+    few = _lines([1.0, 1.1, 1.2])
+    assert demo_cover(few) is few
+    g = torch.Generator().manual_seed(5)
+    heights = torch.cat([1.0 + 0.2 * torch.rand(199, generator=g, dtype=torch.float64),
+                         torch.tensor([1.6], dtype=torch.float64)])
+    S = _lines(heights.tolist())
+    cover = demo_cover(S)
+    assert cover.shape == (AMONG_DEMOS_MAX, *S.shape[1:])
+    assert torch.isclose(cover[:, 0, 1], torch.tensor(1.6, dtype=S.dtype)).any()  # the stray is in it
+    perm = torch.randperm(S.shape[0], generator=g)
+    key = lambda C: sorted(C[:, 0, 1].tolist())  # noqa: E731
+    assert key(demo_cover(S[perm])) == key(cover)
+    # the whole bundle is still kept when the test sees only the cover
+    hazard = torch.tensor([[0.2, 0.0], [0.5, 0.0], [0.8, 0.0]], dtype=torch.float64)
+    members = [tuple(range(200)), (199,), (0, 1)]
+    assert _choose_with(S, members, hazard, cover) == 0
+
+
+def _choose_with(S, members, hazard, demos):
+    B0 = torch.stack([S[list(m)].mean(0) for m in members])
+    BK = torch.zeros(*B0.shape, 2, dtype=S.dtype)
+    sizes = torch.tensor([len(m) for m in members])
+    return int(select_mode(B0, BK, torch.zeros(1, 2, dtype=S.dtype), hazard, sizes, demos)[0])

@@ -27,7 +27,7 @@ from .discovery import ModePartition, discover_modes
 
 __all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
            "among_demos",
-           "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS"]
+           "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS", "AMONG_DEMOS_MAX"]
 
 # a spatial subsample of the hazard is enough for the mode score
 HAZARD_POINTS = 24
@@ -37,6 +37,8 @@ HAZARD_PAIRS = 1 << 25
 DISTANCE_BLOCK = 1 << 22
 # the whole set is kept where its solution is this many times nearer a demo than the hazard (select_mode)
 AMONG_DEMOS = 2.0
+# demos that test compares with at most (a farthest-point cover of the set): reproduce stays independent of M
+AMONG_DEMOS_MAX = 64
 
 
 def discover(S: Tensor, selection: str) -> ModePartition | None:
@@ -171,8 +173,9 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     mode_size : Tensor
         ``(C,)`` number of demos of every candidate.
     successful : Tensor, optional
-        ``(M, T, n)`` the resampled successful demos (candidate 0 is all of them). Given, the whole
-        set is kept wherever its solution runs where the demos went (below).
+        ``(M', T, n)`` the resampled successful demos (candidate 0 is all of them), or a cover of
+        them (:func:`demo_cover`, what the model passes: the cost then does not depend on ``M``).
+        Given, the whole set is kept wherever its solution runs where the demos went (below).
 
     Returns
     -------
@@ -222,17 +225,38 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     return torch.where(among, torch.zeros_like(chosen), chosen)
 
 
+def demo_cover(S: Tensor, k: int = AMONG_DEMOS_MAX) -> Tensor:
+    """At most ``k`` of the demos ``S (M, T, n)``: all of them when ``M <= k``, else a
+    farthest-point cover (:func:`farthest_points` on the whole paths, from the demo farthest from
+    the mean path), so that :func:`among_demos` costs the same whatever ``M``. A nearest-demo
+    distance to the cover overestimates the one to all demos by at most the cover's radius: with
+    many demos the test can only fall back to the relative score more often, never keep the whole
+    set where all demos would not."""
+    M = S.shape[0]
+    if M <= k:
+        return S
+    flat = S.reshape(M, -1)
+    first = int(((flat - flat.mean(0)) ** 2).sum(-1).argmax())
+    return S[farthest_points(flat, k, first)]
+
+
 def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = None) -> Tensor:
     """Whether a solution runs where the successful demos went rather than where the failures did.
 
     ``X (Ts, R, n)``: ``R`` solutions at ``Ts`` phases; ``S (M, Ts, n)``: the successful demos at
     the same phases; ``d_hazard (Ts, R)``: each point's distance to the nearest hazard point.
     Returns ``(R,)`` bool: at 90% of the phases the nearest demo at that phase is at most
-    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`). Memory is bounded by
-    :data:`DISTANCE_BLOCK` per phase (:func:`nearest_distances`).
+    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`). Distances are exact
+    differences (no ``|x|^2 + |y|^2 - 2 x.y`` cancellation), in blocks of at most
+    :data:`DISTANCE_BLOCK` entries.
     """
     ratio = AMONG_DEMOS if ratio is None else float(ratio)
-    d_s = torch.stack([nearest_distances(X[k], S[:, k]) for k in range(X.shape[0])])  # (Ts, R)
+    Ts, R = X.shape[0], X.shape[1]
+    St = S.transpose(0, 1)  # (Ts, M, n)
+    rows = max(1, DISTANCE_BLOCK // (Ts * St.shape[1]))
+    d_s = X.new_empty(Ts, R)
+    for i in range(0, R, rows):
+        d_s[:, i: i + rows] = torch.cdist(X[:, i: i + rows], St, compute_mode="donot_use_mm_for_euclid_dist").amin(-1)
     # finite where d_s = 0 (through a demo point), so that the quantile's interpolation stays a number
     big = torch.finfo(d_s.dtype).max
     rel = (d_hazard / d_s.clamp_min(torch.finfo(d_s.dtype).tiny)).clamp(max=big)

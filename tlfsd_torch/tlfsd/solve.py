@@ -23,7 +23,7 @@ from torch import Tensor
 from ..constraints import Constraints, parse_constraints
 from ..errors import ConstraintError
 from .budget import affine, budget_choice
-from .modes import select_mode
+from .modes import demo_cover, select_mode
 from .plan import Plan, build_plan, treatment_of
 from .problem import Problem
 
@@ -115,8 +115,11 @@ def solve(problem: Problem, constraints: Any, overrides: dict | None = None) -> 
         mode, grid, cand = zeros, zeros, ar
     else:
         cv = cons.value.reshape(R, -1)  # (R, k n)
+        # the demos the mode test compares with: computed once per fitted state (a bounded cover)
+        cover = problem.cache.get(problem.state, problem.config, "demo_cover",
+                                  lambda: demo_cover(problem.state.successful))
         mode = select_mode(plan.basis0[:, 0], plan.basisK[:, 0], cv, problem.state.hazard,
-                           problem.state.encodings.mode_size, problem.state.successful)
+                           problem.state.encodings.mode_size, cover)
         grid = budget_choice(plan, mode, cv, problem.config, problem.state.tube2)
         X = affine(plan.basis0, plan.basisK, mode, grid, cv)
         cand = mode
