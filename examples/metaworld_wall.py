@@ -47,7 +47,7 @@ def run_task(name: str, n: int, demonstrator: str = "expert", seed: int = 1000) 
     return {"demos": demos, "runs": runs}
 
 
-def draw(res: dict, name: str, ax3, ax2, dims: tuple[int, int]) -> None:  # name: the panels' title
+def draw(res: dict, title: str, ax3, ax2, dims: tuple[int, int]) -> None:
     lo, hi = mw.WALL_BOX
     ax3.add_collection3d(Poly3DCollection(_box_faces(lo, hi), alpha=0.35, facecolor="grey", edgecolor="k"))
     ax2.add_patch(plt.Rectangle((lo[dims[0]], lo[dims[1]]), hi[dims[0]] - lo[dims[0]], hi[dims[1]] - lo[dims[1]],
@@ -68,10 +68,10 @@ def draw(res: dict, name: str, ax3, ax2, dims: tuple[int, int]) -> None:  # name
     ax2.plot([], [], color="green", lw=0.8, label="successful demos")
     ax2.plot([], [], color="red", lw=0.8, label="failed demos")
     names = "xyz"
-    ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"{name}: hand paths")
+    ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"{title}: hand paths")
     ax3.view_init(elev=22, azim=-60)
     ax2.set(xlabel=f"{names[dims[0]]} (m)", ylabel=f"{names[dims[1]]} (m)",
-            title=f"{name}: {'side view' if dims == (1, 2) else 'view from above'}")
+            title=f"{title}: {'side view' if dims == (1, 2) else 'view from above'}")
     if dims == (1, 2):
         ax2.text(0.02, 0.02, "paths are MetaWorld's hand (end-effector) point;\nthe fingers reach about 5 cm lower",
                  transform=ax2.transAxes, fontsize=7, va="bottom")

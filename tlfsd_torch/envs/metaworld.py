@@ -484,13 +484,12 @@ class MetaWorldDemos(LabelledDemos):
         fingers then land on the puck and knock it (push-wall: 21 of 40 episodes, 52% success;
         with ``APPROACH`` 88%, and pick-place-wall 0/30 -> 15/30, session 9).
         """
-        fr = [float(f) for f in approach]
+        fr = sorted({float(f) for f in approach})
         if any(not 0.0 < f < 1.0 for f in fr):
             raise InputError(f"approach fractions must lie in (0, 1), got {tuple(approach)!r}")
         eps, steps, mean = self._phases()
         if mean.size == 0:
             return []
-        fr = sorted(set(fr))
         at = np.array([[i[0] + f * (i[1] - i[0]) for f in [0.0, *fr, 1.0]] for i in steps])  # (M, E) steps
         at = np.rint(at).astype(np.int64)
         lengths = np.array([len(e.gripper) for e in eps])[:, None]

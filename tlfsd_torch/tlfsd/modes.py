@@ -26,8 +26,8 @@ from torch import Tensor
 from .discovery import ModePartition, discover_modes
 
 __all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
-           "among_demos",
-           "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS", "AMONG_DEMOS_MAX"]
+           "among_demos", "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS",
+           "AMONG_DEMOS_MAX"]
 
 # a spatial subsample of the hazard is enough for the mode score
 HAZARD_POINTS = 24
@@ -219,7 +219,7 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     size = torch.where(near, mode_size[:, None].to(score.dtype), torch.full_like(score, -math.inf))
     largest = near & (size == size.amax(0, keepdim=True))
     chosen = torch.where(largest, score, torch.full_like(score, -math.inf)).argmax(0)
-    if successful is None:
+    if successful is None or not bool(chosen.any()):  # nothing to overturn: the test costs nothing
         return chosen
     among = among_demos(X.reshape(C, Ts, R, n)[0] + centre, successful[:, ::step], d[0])
     return torch.where(among, torch.zeros_like(chosen), chosen)
