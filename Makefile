@@ -31,12 +31,12 @@ demo: $(STAMP)
 # (headless) in the env of the dataset's scene; lerobot prints pc_success
 LEROBOT_DEMO := out/lerobot_demo
 lerobot-demo: $(STAMP)
-	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m tlfsd_torch fit --dataset datasets/reaching_2d_obstacle \
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m tlfsd_torch fit --dataset data/reaching_2d_obstacle \
 		--n-points 51 --policy-out $(LEROBOT_DEMO)/policy --no-progress
 	rm -rf $(LEROBOT_DEMO)/eval
 	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} HF_HUB_OFFLINE=1 $(VENV)/bin/lerobot-eval \
 		--policy.path=$(LEROBOT_DEMO)/policy --policy.device=cpu \
-		--env.type=tlfsd_point_reach_2d --env.scene=datasets/reaching_2d_obstacle \
+		--env.type=tlfsd_point_reach_2d --env.scene=data/reaching_2d_obstacle \
 		--eval.n_episodes=20 --eval.batch_size=20 --eval.use_async_envs=false --eval.recording=true \
 		--seed=0 --output_dir=$(LEROBOT_DEMO)/eval
 

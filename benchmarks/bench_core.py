@@ -24,8 +24,8 @@ sys.path.insert(0, str(ROOT))
 from _timing import timeit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from tlfsd_torch import TLFSD  # noqa: E402
-from tlfsd_torch.solver import banded_cholesky  # noqa: E402
-from tlfsd_torch.testing import make_task  # noqa: E402
+from tlfsd_torch.quadratic.solver import banded_cholesky  # noqa: E402
+from tlfsd_torch.tasks import make_task  # noqa: E402
 
 
 def random_spd_band(B: int, T: int, n: int, seed: int = 0) -> torch.Tensor:
@@ -49,7 +49,7 @@ def scipy_banded(Hb: torch.Tensor) -> list[np.ndarray]:
     N = T * n
     Hd = None
     out = []
-    from tlfsd_torch.solver import band_to_dense
+    from tlfsd_torch.quadratic.solver import band_to_dense
 
     for k in range(B):
         Hd = band_to_dense(Hb[k]).numpy()
@@ -104,7 +104,7 @@ def clearance_rows_(add, R: int) -> None:
 
 
 def _clearance_case(add, R: int, n: int) -> None:
-    from tlfsd_torch.testing.rescue import make_rescue_task
+    from tlfsd_torch.tasks.rescue import make_rescue_task
     from tlfsd_torch.tlfsd.plan import treatment_of
     from tlfsd_torch.tlfsd.solve import solve
 

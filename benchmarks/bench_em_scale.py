@@ -1,7 +1,7 @@
 """Benchmark: the TLFSD encoding EM at real dataset sizes, chunked (default) vs one chunk.
 
 For M successful demonstrations of a generated 3-mode obstacle task
-(:func:`tlfsd_torch.testing.scale_tasks.make_scale_task`, demos of about 200 points resampled to T = 100) the
+(:func:`tlfsd_torch.tasks.scale_tasks.make_scale_task`, demos of about 200 points resampled to T = 100) the
 encoding fits, in one batched call, ``fit_trajectory_gmm(sets, t, n_components="bic",
 k_range=(1, 8), reg_covar=1e-4, points_per_demo=50)`` with sets = [all M successful demos, the
 demos of each of the 3 true modes, the M/3 failed demos]. ``chunk_size="auto"`` (the default: the
@@ -46,7 +46,7 @@ def child(M: int, n: int, chunk: str, cap_gb: float, out_npz: str) -> dict:
 
     from tlfsd_torch.mixture import fit_trajectory_gmm
     from tlfsd_torch.preprocess import as_demo_set
-    from tlfsd_torch.testing.scale_tasks import make_scale_task
+    from tlfsd_torch.tasks.scale_tasks import make_scale_task
 
     torch.set_num_threads(1)
     task = make_scale_task(M, n, 3, seed=1)

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from _timing import timeit  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from tlfsd_torch.kinematics import UR5E_DH, UR5e, dh_transform, time_parameterize, urdf_text  # noqa: E402
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data  # noqa: E402
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data  # noqa: E402
 
 BUDGET_MS = 100.0  # the bound for a 200-point path
 

@@ -3,7 +3,7 @@
 Writes, with :func:`tlfsd_torch.datasets.export_dataset`, a LeRobot v3.0 dataset of ``--episodes``
 episodes (default 500: 3/4 successful, 1/4 failed) of exactly ``--frames`` frames (default 300) with
 an ``--dims``-D ``observation.state`` (default 7), from
-:func:`tlfsd_torch.testing.scale_tasks.make_scale_task` (``--modes`` ways around the obstacle; each
+:func:`tlfsd_torch.tasks.scale_tasks.make_scale_task` (``--modes`` ways around the obstacle; each
 demo, about ``--frames`` raw points long, is resampled linearly in its frame index to exactly
 ``--frames``); the label is ``next.success`` (true on the last frame of a successful episode, the
 exporter's default, read back by the loader's ``any()`` rule). Then it times, as a subprocess, end
@@ -50,7 +50,7 @@ from bench_scale import code_state  # noqa: E402
 
 def episodes(n_episodes: int, frames: int, n: int, modes: int, seed: int):
     """The task and its episodes, each resampled to exactly ``frames`` frames; labels (True = successful)."""
-    from tlfsd_torch.testing.scale_tasks import make_scale_task
+    from tlfsd_torch.tasks.scale_tasks import make_scale_task
 
     n_succ = (3 * n_episodes) // 4
     task = make_scale_task(n_succ, n, modes, n_failed=n_episodes - n_succ, points=frames, seed=seed)

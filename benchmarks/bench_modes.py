@@ -1,7 +1,7 @@
 """Mode discovery at scale: time, agreement with the true modes, candidate count, memory.
 
 For every number of successful demos ``M``, dimension ``n`` and number of true modes, a generated
-scale task (``tlfsd_torch.testing.scale_tasks``, demos of about 200 points, resampled by arc length
+scale task (``tlfsd_torch.tasks.scale_tasks``, demos of about 200 points, resampled by arc length
 to ``T`` points as the model does) goes through ``discover_modes``. Columns:
 
 - ``discover ms``: median wall time of ``discover_modes`` (distances, linkage, silhouettes);
@@ -34,7 +34,7 @@ from _timing import timeit  # noqa: E402  (benchmarks/ is on sys.path when run a
 from sklearn.metrics import adjusted_rand_score  # noqa: E402
 
 from tlfsd_torch.preprocess import as_demo_set  # noqa: E402
-from tlfsd_torch.testing.scale_tasks import make_scale_task  # noqa: E402
+from tlfsd_torch.tasks.scale_tasks import make_scale_task  # noqa: E402
 from tlfsd_torch.tlfsd.discovery import discover_modes, pairwise_rms_distances  # noqa: E402
 
 SIZES = (10, 30, 100, 300, 1000)

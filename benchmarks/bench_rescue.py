@@ -1,6 +1,6 @@
 """Issue 13: rescue tasks, failed-only refinement and failed-only scenes, library defaults vs the alternatives.
 
-Rescue tasks (:func:`tlfsd_torch.testing.rescue.make_rescue_suite`, 2-D and 3-D alternating): every
+Rescue tasks (:func:`tlfsd_torch.tasks.rescue.make_rescue_suite`, 2-D and 3-D alternating): every
 method fits the task's demos and reproduces under ``{0: start, -1: goal}``; the table gives the
 fraction of reproductions that are clear of the hidden box, inside ``1.3 x`` the demonstrated
 envelope (all demos and starts, :meth:`RescueTask.demo_excursion`), meet the constraints, and all
@@ -13,7 +13,7 @@ Methods: ``tlfsd`` (library defaults: ``failure="clearance"``), ``successful_onl
 default before issue 13), ``weight_strength_0.9`` (and ``failure_strength=0.9``) and
 ``smoother_successful_only`` (``failed=None``, ``smoothness=0.0005``, 20x smaller than the default).
 
-Failed-only layouts (:func:`tlfsd_torch.testing.rescue.make_failed_only_suite`): a model fitted
+Failed-only layouts (:func:`tlfsd_torch.tasks.rescue.make_failed_only_suite`): a model fitted
 on the one failed demo; ``refine`` is ``model.refine(constraints, layout.label, max_iterations=3)``
 with defaults, ``one_shot`` the first reproduction, ``weight_*`` the same with
 ``failure="weight"``; the fraction clear (the label), bounded (no point farther from the
@@ -52,7 +52,7 @@ import torch  # noqa: E402
 
 from tlfsd_torch import TLFSD  # noqa: E402
 from tlfsd_torch.geometry import Box  # noqa: E402
-from tlfsd_torch.testing.rescue import (  # noqa: E402
+from tlfsd_torch.tasks.rescue import (  # noqa: E402
     FailedOnlyLayout,
     RescueTask,
     make_failed_only_suite,
@@ -168,7 +168,7 @@ def run_failed_only(layouts: list[FailedOnlyLayout]) -> dict[str, Any]:
 
 def run_paper() -> dict[str, Any] | None:
     """``iterate_from_failure_2d`` (paper Fig. 5) as a failed-only layout, or None without the data."""
-    from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+    from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 
     d = find_data_dir()
     if d is None or not (d / "iterate_from_failure_2d.npz").is_file():
@@ -188,7 +188,7 @@ def run_scene() -> dict[str, Any] | None:
     """Failed-only one-shot reproductions of ``curves_2d`` and ``iterate_from_failure_2d`` (defaults and
     ``failure="weight"``): inside the bounding box of all the set's demos grown by 50 % (half-widths
     times 1.5)? None without the data."""
-    from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+    from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 
     if find_data_dir() is None:
         return None

@@ -1,7 +1,7 @@
 """Benchmark (issue 12): TLFSD fit and reproduction at real dataset sizes, with the mode-discovery checks.
 
 For every (n, true modes, M) a generated obstacle task
-(:func:`tlfsd_torch.testing.scale_tasks.make_scale_task`: M successful demos around the box on
+(:func:`tlfsd_torch.tasks.scale_tasks.make_scale_task`: M successful demos around the box on
 ``modes`` sides, M // 3 failed ones straight through it, about 200 raw points each) is fitted with
 ``TLFSD(n_points=100).fit(S, F)``, then measured:
 
@@ -106,7 +106,7 @@ def child(M: int, n: int, modes: int, mem_gb: float, repeats: int) -> dict:
     import torch
 
     from tlfsd_torch import TLFSD
-    from tlfsd_torch.testing.scale_tasks import make_scale_task
+    from tlfsd_torch.tasks.scale_tasks import make_scale_task
 
     torch.set_num_threads(1)
     task = make_scale_task(M, n, modes, seed=1000 + 10 * n + modes)

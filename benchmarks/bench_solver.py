@@ -1,4 +1,4 @@
-"""Benchmark of the batched block-banded Cholesky solver (tlfsd_torch.solver).
+"""Benchmark of the batched block-banded Cholesky solver (tlfsd_torch.quadratic.solver).
 
 Prints a table (case, ours ms, baseline ms, ratio = baseline / ours) and writes
 benchmarks/results/solver.json. Baselines: scipy.linalg.solveh_banded (the block band converted to
@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
-from tlfsd_torch.solver import banded_cholesky, force_path, super_blocks
+from tlfsd_torch.quadratic.solver import banded_cholesky, force_path, super_blocks
 
 F64 = torch.float64
 
@@ -131,7 +131,7 @@ def main() -> None:
         add(case, t_ours, "scipy solveh_banded", median_ms(
             lambda ab=ab, bn=bn: scipy.linalg.solveh_banded(ab, bn, lower=True), reps=reps * 10))
         add(case, t_ours, "naive torch loop", median_ms(lambda Hb=Hb, b=b: naive_loop_solve(Hb, b), reps=reps))
-        from tlfsd_torch.solver import band_to_dense
+        from tlfsd_torch.quadratic.solver import band_to_dense
 
         H, bd = band_to_dense(Hb), b.reshape(-1, 1)
         add(case, t_ours, "dense torch cholesky", median_ms(

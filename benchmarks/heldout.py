@@ -1,6 +1,6 @@
 """Held-out task benchmark: reproduce generated obstacle/hazard tasks and score the reproductions.
 
-Builds a suite of tasks with :func:`tlfsd_torch.testing.make_suite` (``--n`` tasks per family,
+Builds a suite of tasks with :func:`tlfsd_torch.tasks.make_suite` (``--n`` tasks per family,
 2-D and 3-D mixed, seeded by ``--seed``), runs every requested method on every task, and prints
 one table per family: the fraction of reproductions that are clear of the hidden box, within
 ``1.3 x`` the successful demos' excursion, meet the constraints (``1e-6 * scale``), and are good
@@ -41,7 +41,7 @@ if str(ROOT) not in sys.path:
 import torch  # noqa: E402
 
 from tlfsd_torch.preprocess import resample_arclength  # noqa: E402
-from tlfsd_torch.testing import Task, make_suite, plot_task  # noqa: E402
+from tlfsd_torch.tasks import Task, make_suite, plot_task  # noqa: E402
 
 Method = Callable[[Task], Any]
 
@@ -151,7 +151,7 @@ def run_method(method: Method, tasks: list[Task]) -> list[dict[str, Any]]:
     -------
     list of dict
         ``kind``, ``n``, ``seed``, ``variant``, ``time_s`` and the measures of
-        :meth:`tlfsd_torch.testing.Task.evaluate` (or ``error`` with the exception text).
+        :meth:`tlfsd_torch.tasks.Task.evaluate` (or ``error`` with the exception text).
     """
     records = []
     for task in tasks:

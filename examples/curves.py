@@ -1,6 +1,6 @@
 """Paper Fig. 2(a): TLFSD from successful-only, failed-only and both demonstration sets, three constraints.
 
-Thin wrapper around :func:`tlfsd_torch.paper_experiments.curves.run` (also run by ``python -m tlfsd_torch paper``).
+Thin wrapper around :func:`tlfsd_torch.paper.curves.run` (also run by ``python -m tlfsd_torch paper``).
 Reads the paper data from ../shared/data (or $TLFSD_DATA), prints the table and the claims, writes
 ``out/curves.png``. Without the data it says so and exits 0.
 
@@ -9,8 +9,8 @@ Reads the paper data from ../shared/data (or $TLFSD_DATA), prints the table and 
 
 import sys
 
-from tlfsd_torch.paper_experiments import curves
-from tlfsd_torch.paper_experiments.common import run_example
+from tlfsd_torch.paper import curves
+from tlfsd_torch.paper.common import run_example
 
 if __name__ == "__main__":
     sys.exit(run_example(curves.run, doc=__doc__))

@@ -10,7 +10,7 @@ construction), and bends smoothly (a small bending term); each failure doubles t
 refit). ``failure="weight"`` (the paper's failed term at the budgeted weight, the default before
 issue 13: each failure joins the failed set and the model is refitted) is run the same way.
 
-Rows: a generated layout (:func:`tlfsd_torch.testing.rescue.make_failed_only_layout`, 2-D, its own
+Rows: a generated layout (:func:`tlfsd_torch.tasks.rescue.make_failed_only_layout`, 2-D, its own
 units and rotation) and, when the paper data is present (``../shared/data`` or ``$TLFSD_DATA``),
 the paper's ``iterate_from_failure_2d`` (skipped with a message otherwise). Columns: defaults,
 ``failure="weight"``. Each panel: the failed demo (red), the hidden box (grey; the label's grown box
@@ -44,9 +44,9 @@ import numpy as np
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.geometry import Box
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 from tlfsd_torch.plotting import draw_box_2d, draw_crossings_2d
-from tlfsd_torch.testing.rescue import make_failed_only_layout
+from tlfsd_torch.tasks.rescue import make_failed_only_layout
 
 LAYOUT_SEED = 1725727888  # a 2-D layout of make_failed_only_suite(16, seed=0, dims=(2,)) that needs 3 iterations
 MAX_ITERATIONS = 3

@@ -48,7 +48,7 @@ import numpy as np
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.geometry import Box
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 
 
 def obstacle_box(meta: dict, grow: bool = True) -> Box:

@@ -26,8 +26,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gym_policy import fit_models  # noqa: E402
 
 import tlfsd_torch.envs as te  # noqa: E402
-from tlfsd_torch.lerobot_policy import TLFSDLeRobotPolicy  # noqa: E402
 from tlfsd_torch.policies import evaluate_policy  # noqa: E402
+from tlfsd_torch.policies.lerobot_policy import TLFSDLeRobotPolicy  # noqa: E402
 
 
 def main() -> None:

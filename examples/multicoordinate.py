@@ -21,8 +21,8 @@ import torch
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.model import PAPER_ALPHA
-from tlfsd_torch.objective import stencil_apply, tangent_stencil
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
+from tlfsd_torch.quadratic.objective import stencil_apply, tangent_stencil
 from tlfsd_torch.tuning import crv_to_set, failed_distance, tune
 
 ALL = ("cartesian", "tangent", "laplacian")

@@ -1,6 +1,6 @@
 """Paper Fig. 2(b)-(c): TLFSD with 3 failed + 1 successful vs GMM/GMR-wEM with 1 and 3 successful (drawer pushing).
 
-Thin wrapper around :func:`tlfsd_torch.paper_experiments.pushing.run` (also run by ``python -m tlfsd_torch paper``).
+Thin wrapper around :func:`tlfsd_torch.paper.pushing.run` (also run by ``python -m tlfsd_torch paper``).
 Reads the paper data from ../shared/data (or $TLFSD_DATA), prints the table and the claims, writes
 ``out/pushing_wem.png``. Without the data it says so and exits 0.
 
@@ -9,8 +9,8 @@ Reads the paper data from ../shared/data (or $TLFSD_DATA), prints the table and 
 
 import sys
 
-from tlfsd_torch.paper_experiments import pushing
-from tlfsd_torch.paper_experiments.common import run_example
+from tlfsd_torch.paper import pushing
+from tlfsd_torch.paper.common import run_example
 
 if __name__ == "__main__":
     sys.exit(run_example(pushing.run, doc=__doc__))

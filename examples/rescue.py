@@ -1,6 +1,6 @@
 """Rescue tasks: the failed demos say "leave this side at once", and the default reproduction listens.
 
-A *rescue task* (:func:`tlfsd_torch.testing.rescue.make_rescue_task`): the new start lies among the
+A *rescue task* (:func:`tlfsd_torch.tasks.rescue.make_rescue_task`): the new start lies among the
 failed demos' starts, deep on the side where they run, and the hazard they ran into (a box the
 model never sees) begins right after it; the successful demos start elsewhere and never come near.
 A reproduction that follows the successful demos' shape with the default smoothness returns to them
@@ -40,7 +40,7 @@ import numpy as np
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.plotting import draw_box_2d
-from tlfsd_torch.testing.rescue import RescueTask, make_rescue_suite, make_rescue_task
+from tlfsd_torch.tasks.rescue import RescueTask, make_rescue_suite, make_rescue_task
 
 # (seed, why it is shown): 2-D tasks of make_rescue_suite(20, seed=0)
 PANEL_SEEDS = [(1611118368, "typical"), (1036092915, "small units"), (2033170336, "the weight also clears")]

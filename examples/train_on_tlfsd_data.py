@@ -1,6 +1,6 @@
 """Issue 14: a neural LeRobot policy (ACT) trained on raw successful episodes vs on TLFSD-generated data.
 
-Scene: ``datasets/reaching_2d_obstacle`` (10 successful, 6 failed mouse-like episodes round a hidden
+Scene: ``data/reaching_2d_obstacle`` (10 successful, 6 failed mouse-like episodes round a hidden
 box) and the env of that scene (``--env.type=tlfsd_point_reach_2d --env.scene=...``, horizon 50).
 
 1. **raw**: the 10 successful episodes, resampled by arc length to the env's 51 states (the env
@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-DATASET = ROOT / "datasets" / "reaching_2d_obstacle"
+DATASET = ROOT / "data" / "reaching_2d_obstacle"
 ENV_ID = "tlfsd_torch/PointReach2D-v0"
 HORIZON = 50
 

@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 
 from tlfsd_torch import TLFSD  # noqa: E402
 from tlfsd_torch.kinematics import UR5E_DH, UR5e, time_parameterize  # noqa: E402
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data  # noqa: E402
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data  # noqa: E402
 
 SETS = ("reaching_3d", "pushing_3d")
 

@@ -1,6 +1,6 @@
 """Paper Fig. 2(d) and Table I: SSE (mean form), SEA and CRV of TLFSD, DMP and LTE against the successful writing demo.
 
-Thin wrapper around :func:`tlfsd_torch.paper_experiments.writing.run` (also run by ``python -m tlfsd_torch paper``).
+Thin wrapper around :func:`tlfsd_torch.paper.writing.run` (also run by ``python -m tlfsd_torch paper``).
 Reads the paper data from ../shared/data (or $TLFSD_DATA), prints the table and the claims, writes
 ``out/writing_dmp_lte.png``. Without the data it says so and exits 0.
 
@@ -9,8 +9,8 @@ Reads the paper data from ../shared/data (or $TLFSD_DATA), prints the table and 
 
 import sys
 
-from tlfsd_torch.paper_experiments import writing
-from tlfsd_torch.paper_experiments.common import run_example
+from tlfsd_torch.paper import writing
+from tlfsd_torch.paper.common import run_example
 
 if __name__ == "__main__":
     sys.exit(run_example(writing.run, doc=__doc__))

@@ -20,11 +20,10 @@ PKG = ROOT / "tlfsd_torch"
 NAME = "tlfsd_torch"
 
 # the core: what a reproduction needs, and nothing else
-CORE = ("errors", "config", "coordinates", "preprocess", "geometry", "mixture", "objective", "constraints",
-        "solver", "tlfsd", "model")
+CORE = ("errors", "config", "compat", "preprocess", "geometry", "quadratic", "mixture", "tlfsd", "clearance",
+        "model")
 # integrations and the task generators (tests and benchmarks)
-OUTSIDE_CORE = ("datasets", "policies", "lerobot_policy", "envs", "kinematics", "cli", "testing", "paper",
-                "paper_experiments", "demo", "plotting")
+OUTSIDE_CORE = ("datasets", "policies", "envs", "kinematics", "cli", "tasks", "paper", "demo", "plotting")
 MAX_FUNCTION_LINES = 80
 
 

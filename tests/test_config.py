@@ -9,8 +9,8 @@ import pytest
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.config import PAPER_ALPHA, TLFSDConfig, check_weights
-from tlfsd_torch.coordinates import COORDINATES, coordinate_bandwidth, coordinate_stencil
 from tlfsd_torch.errors import InputError, TooFewPointsError
+from tlfsd_torch.quadratic.coordinates import COORDINATES, coordinate_bandwidth, coordinate_stencil
 
 
 def test_frozen_hashable_and_round_trip():

@@ -42,7 +42,7 @@ from tlfsd_torch.datasets import (  # noqa: E402
 from tlfsd_torch.errors import InputError, NonFiniteInputError  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-SHIPPED = REPO / "datasets"
+SHIPPED = REPO / "data"
 
 
 def _lerobot():
@@ -357,7 +357,7 @@ def test_episode_dataset_and_collate(manual):
 
 def _task(root: Path):
     from tlfsd_torch.geometry import Box
-    from tlfsd_torch.testing import Task
+    from tlfsd_torch.tasks import Task
 
     side = json.loads((root / "tlfsd_task.json").read_text())
     b = side["obstacle_box"]
@@ -402,7 +402,7 @@ def test_shipped_datasets_regenerate_bit_for_bit(tmp_path):
     for name in ("reaching_2d_obstacle", "pushing_3d_drawer"):
         new, old = _hashes(tmp_path / name), _hashes(SHIPPED / name)
         assert new.keys() == old.keys()
-        if same_versions:  # the versions that wrote datasets/: every file identical
+        if same_versions:  # the versions that wrote data/: every file identical
             assert new == old, f"{name}: regenerated files differ: {sorted(k for k in old if new.get(k) != old[k])}"
         else:  # other lerobot/pyarrow (e.g. 0.4.4): same content, key order and parquet metadata may differ
             a, b = load_labelled_episodes(tmp_path / name), load_labelled_episodes(SHIPPED / name)

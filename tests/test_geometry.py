@@ -20,7 +20,7 @@ from tlfsd_torch.geometry import (
     signed_distance,
 )
 from tlfsd_torch.metrics import box_clearance
-from tlfsd_torch.testing import Task
+from tlfsd_torch.tasks import Task
 
 
 def _brute_signed_distance(box: Box, P: np.ndarray, m: int = 400) -> np.ndarray:

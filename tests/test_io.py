@@ -9,7 +9,7 @@ import torch
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
 from tlfsd_torch.io import load_model, read_metadata, save_model
-from tlfsd_torch.testing import make_task
+from tlfsd_torch.tasks import make_task
 
 
 @pytest.fixture(scope="module")

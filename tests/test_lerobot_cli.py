@@ -20,7 +20,7 @@ pytest.importorskip("gymnasium")
 pytest.importorskip("lerobot")
 
 ROOT = Path(__file__).resolve().parents[1]
-DATASET = ROOT / "datasets" / "reaching_2d_obstacle"
+DATASET = ROOT / "data" / "reaching_2d_obstacle"
 PLUGINS = ("lerobot_env_tlfsd", "lerobot_policy_tlfsd")
 INSTALL = ("python -m pip install --no-build-isolation --no-deps -e plugins/lerobot_env_tlfsd "
            "-e plugins/lerobot_policy_tlfsd")
@@ -76,8 +76,8 @@ def test_plugins_register_env_and_policy_types():
 
 
 def test_fit_policy_out_then_lerobot_eval_matches_evaluate_policy(tmp_path):
-    from tlfsd_torch.lerobot_policy import TLFSDLeRobotPolicy
     from tlfsd_torch.policies import evaluate_policy
+    from tlfsd_torch.policies.lerobot_policy import TLFSDLeRobotPolicy
 
     lerobot_eval = _lerobot_eval_exe()
     policy_dir, out_dir = tmp_path / "policy", tmp_path / "eval"
@@ -132,8 +132,8 @@ def test_lerobot_demo_on_the_dataset_scene(tmp_path):
     env of the dataset's scene (``--env.scene``), >= 90 % over 20 episodes, episode by episode the same as
     ``evaluate_policy`` on the same seeds."""
     from tlfsd_torch.envs import scene_kwargs
-    from tlfsd_torch.lerobot_policy import TLFSDLeRobotPolicy
     from tlfsd_torch.policies import evaluate_policy
+    from tlfsd_torch.policies.lerobot_policy import TLFSDLeRobotPolicy
 
     policy_dir = tmp_path / "policy"
     _run([sys.executable, "-m", "tlfsd_torch", "fit", "--dataset", str(DATASET), "--n-points", "51",
@@ -156,8 +156,8 @@ def test_lerobot_eval_3d_and_ur5e(tmp_path, env_type, gym_id):
 
     import tlfsd_torch.envs  # noqa: F401  (registers the ids)
     from tlfsd_torch.envs.demonstrators import export_demonstrations, scripted_demonstrations
-    from tlfsd_torch.lerobot_policy import TLFSDLeRobotPolicy
     from tlfsd_torch.policies import evaluate_policy
+    from tlfsd_torch.policies.lerobot_policy import TLFSDLeRobotPolicy
 
     env = gym.make(gym_id)
     try:

@@ -18,8 +18,8 @@ from tlfsd_torch import (
     NonFiniteInputError,
     TooFewPointsError,
 )
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
-from tlfsd_torch.testing import Box, make_task
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
+from tlfsd_torch.tasks import Box, make_task
 
 DATA = find_data_dir()
 needs_data = pytest.mark.skipif(DATA is None, reason="paper data ../shared/data is absent (set TLFSD_DATA)")
@@ -246,7 +246,7 @@ def test_fig1_successful_only_crosses_both_avoids():
     assert not box.segment_intersects(Xb[:-1], Xb[1:]).any()
     scale = np.abs(d.successful).max()
     assert float(info["constraint_error"]) <= 1e-9 * scale
-    from tlfsd_torch.testing import chord_excursion
+    from tlfsd_torch.tasks import chord_excursion
 
     demo_exc = max(chord_excursion(s) for s in d.successful)
     assert chord_excursion(Xb) <= 1.3 * demo_exc

@@ -8,9 +8,9 @@ import torch
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
 from tlfsd_torch.metrics import curvature_difference
-from tlfsd_torch.objective import stencil_apply, tangent_stencil
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
-from tlfsd_torch.testing import make_task
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
+from tlfsd_torch.quadratic.objective import stencil_apply, tangent_stencil
+from tlfsd_torch.tasks import make_task
 from tlfsd_torch.tlfsd.terms import alpha_likelihood, default_alpha, ml_temperatures, weights_in_force
 from tlfsd_torch.tuning import crv_to_set, failed_distance, tune
 

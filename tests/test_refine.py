@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from tlfsd_torch import TLFSD, InputError
-from tlfsd_torch.paper_data import find_data_dir
+from tlfsd_torch.paper.data import find_data_dir
 from tlfsd_torch.refine import RefinementHistory, RefinementStep, console_labeller, crossing_balls, refine
 
 DATA = find_data_dir()
@@ -214,7 +214,7 @@ def test_fitting_inside_refine_resamples_once():
 def test_paper_iterate_from_failure_with_defaults():
     """Issue 13: on iterate_from_failure_2d the library defaults clear within 3 iterations, fitted first."""
     mod = _example()
-    from tlfsd_torch.paper_data import load_paper_data
+    from tlfsd_torch.paper.data import load_paper_data
 
     d = load_paper_data("iterate_from_failure_2d")
     box = mod.obstacle_box(d.meta)

@@ -9,11 +9,13 @@ import gymnasium (import :mod:`tlfsd_torch.envs` for those).
 >>> X, info = model.reproduce({0: start, -1: goal}, return_info=True)          # doctest: +SKIP
 """
 
-from . import errors
+from . import compat, errors
 from .config import TLFSDConfig
 from .errors import *  # noqa: F403  (the exception classes, errors.__all__)
 from .model import TLFSD, Encoding
 
 __version__ = "0.1.0"
+
+compat.install()  # old module names (tlfsd_torch.solver, ...) stay importable
 
 __all__ = ["TLFSD", "TLFSDConfig", "Encoding", *errors.__all__, "__version__"]

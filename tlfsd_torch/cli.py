@@ -1,11 +1,11 @@
 """Command line of tlfsd_torch: ``python -m tlfsd_torch SUBCOMMAND ...`` (also installed as ``tlfsd``).
 
-    python -m tlfsd_torch fit --dataset datasets/reaching_2d_obstacle --out model.safetensors
-    python -m tlfsd_torch fit --dataset datasets/pushing_3d_drawer --columns tool.x,tool.y,tool.z --out push.safetensors
-    python -m tlfsd_torch fit --dataset datasets/reaching_2d_obstacle --n-points 51 --policy-out out/tlfsd_policy \
+    python -m tlfsd_torch fit --dataset data/reaching_2d_obstacle --out model.safetensors
+    python -m tlfsd_torch fit --dataset data/pushing_3d_drawer --columns tool.x,tool.y,tool.z --out push.safetensors
+    python -m tlfsd_torch fit --dataset data/reaching_2d_obstacle --n-points 51 --policy-out out/tlfsd_policy \
         --policy-env tlfsd_torch/PointReach2D-v0   # a LeRobot policy for lerobot-eval --policy.path=out/tlfsd_policy
     python -m tlfsd_torch reproduce --model model.safetensors --start 0.1,0.22 --goal 0.6,0.2 --out traj.csv
-    python -m tlfsd_torch export --model model.safetensors --from-dataset datasets/reaching_2d_obstacle \\
+    python -m tlfsd_torch export --model model.safetensors --from-dataset data/reaching_2d_obstacle \\
         --dataset-out out/repro --repo-id me/repro
     python -m tlfsd_torch demo [--out out]         # the paper's Fig. 1
     python -m tlfsd_torch paper ...                # the paper's experiments (tlfsd_torch.paper)
@@ -321,7 +321,7 @@ def _write_policy(model: Any, eps: Any, args: argparse.Namespace) -> str:
     """Write a LeRobot ``tlfsd`` policy checkpoint (config, weights, processors) to ``--policy-out``."""
     goal, horizon, source = _policy_goal_horizon(model, eps, args)
     try:
-        from .lerobot_policy import TLFSDLeRobotPolicy
+        from .policies.lerobot_policy import TLFSDLeRobotPolicy
     except ImportError as e:
         raise CLIError(f"--policy-out needs lerobot ({e})") from e
     # saved for the CPU; lerobot-eval --policy.device=... moves it

@@ -31,8 +31,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
-from .coordinates import COORDINATES, PAPER_ALPHA, coordinate_bandwidth
 from .errors import InputError, TooFewPointsError
+from .quadratic.coordinates import COORDINATES, PAPER_ALPHA, coordinate_bandwidth
 
 __all__ = [
     "TLFSDConfig",
@@ -55,7 +55,7 @@ ConstraintMode = Literal["exact", "penalty"]
 ResampleKind = Literal["arclength", "time"]
 FailureKind = Literal["auto", "clearance", "weight"]
 
-COORDINATE_NAMES: tuple[str, ...] = COORDINATES  # defined (with the stencils) in tlfsd_torch.coordinates
+COORDINATE_NAMES: tuple[str, ...] = COORDINATES  # defined (with the stencils) in tlfsd_torch.quadratic.coordinates
 
 
 def _choice(name: str, value: Any, options: tuple[str, ...]) -> None:
@@ -131,7 +131,7 @@ class TLFSDConfig:
         How the failed set shapes a reproduction. ``"clearance"``: the model's own reproduction
         (mode, budgeted weight) is kept wherever it stays as far from the failed mean as the
         successful demos are; elsewhere the reproduction is the certified local minimiser of the
-        same cost under that clearance (:mod:`tlfsd_torch.tlfsd.hazard`). ``"weight"``: the failed
+        same cost under that clearance (:mod:`tlfsd_torch.clearance.hazard`). ``"weight"``: the failed
         term's weight alone (the paper's term below ``eta*``; the behaviour before issue 13).
         ``"auto"`` (default): the clearance for Cartesian-only models, the weight for models with
         shape coordinates (tangent, Laplacian), which reproduce the demonstrated shape wherever the

@@ -3,16 +3,16 @@
 Everything goes through the real ``lerobot`` package (:class:`lerobot.datasets.lerobot_dataset.LeRobotDataset`),
 imported lazily: ``import tlfsd_torch`` never needs it; the functions here raise an :class:`ImportError`
 naming the ``lerobot`` extra when it is missing. Tested with lerobot 0.7.1 (Python 3.12) and 0.4.4
-(Python 3.11); see ``datasets/README.md``.
+(Python 3.11); see ``data/README.md``.
 
 Loading (:func:`load_labelled_episodes`) reads every needed column of the whole dataset in one bulk
 read (``hf_dataset.select_columns([...]).with_format("torch")``) and slices it per episode with
 ``meta.episodes["dataset_from_index"/"dataset_to_index"]``; it never indexes ``ds[i]`` frame by frame
 (that is ~40x slower and decodes every feature of every frame).
 
->>> eps = load_labelled_episodes("datasets/reaching_2d_obstacle")             # doctest: +SKIP
+>>> eps = load_labelled_episodes("data/reaching_2d_obstacle")             # doctest: +SKIP
 >>> model = TLFSD(n_points=100).fit(eps.successful, eps.failed)               # doctest: +SKIP
->>> model = fit_from_dataset("datasets/pushing_3d_drawer", columns=slice(0, 3))  # doctest: +SKIP
+>>> model = fit_from_dataset("data/pushing_3d_drawer", columns=slice(0, 3))  # doctest: +SKIP
 >>> export_dataset("out/repro", "me/repro", [X1, X2], [True, False], fps=30)  # doctest: +SKIP
 
 Dtypes: positions are returned in the library's float64 (exactly the stored float32 values); the

@@ -2,7 +2,7 @@
 
 Reaching past an obstacle that only the failed demonstrations reveal. Uses
 ``../shared/data/reaching_obstacle_2d`` where present, else a generated equivalent from
-:mod:`tlfsd_torch.testing` (same layout: two successful demos around the obstacle, two failed
+:mod:`tlfsd_torch.tasks` (same layout: two successful demos around the obstacle, two failed
 ones through it).
 """
 
@@ -15,24 +15,9 @@ import numpy as np
 
 from .geometry import Box
 from .model import TLFSD
-from .paper_data import find_data_dir, load_paper_data
+from .paper.reaching import fig1_problem
 
 __all__ = ["run_demo", "fig1_problem"]
-
-
-def fig1_problem():
-    """``(successful, failed, constraints, obstacle Box, n_points, source)`` of the Fig. 1 experiment."""
-    if find_data_dir() is not None:
-        d = load_paper_data("reaching_obstacle_2d")
-        ob = d.meta["obstacle"]
-        half = np.array([ob["width"], ob["height"]]) / 2
-        box = Box(np.array([ob["x_min"], ob["y_min"]]) + half, half, np.eye(2))
-        cons = {(-1 if i == d.n_points - 1 else i): v for i, v in d.constraints.items()}
-        return d.successful, d.failed, cons, box, d.n_points, "../shared/data/reaching_obstacle_2d (paper data)"
-    from .testing import make_multimodal_task
-
-    task = make_multimodal_task(np.random.default_rng(1), n=2)
-    return task.successful, task.failed, task.constraints, task.obstacle, 50, "generated (tlfsd_torch.testing, seed 1)"
 
 
 def _inside(box: Box, X: np.ndarray) -> tuple[int, bool]:

@@ -22,7 +22,7 @@ every point of its segments, not only its vertices:
 The computation is in torch (:func:`polyline_clearance`, :func:`segments_clearance`,
 :func:`segment_distance`, :func:`segment_intersects`, :func:`signed_distance`: float64 tensors
 on any device, batched over leading dimensions, taking a :class:`BoxTensors`). :class:`Box` is
-the NumPy-facing dataclass that the environments, the task generators (:mod:`tlfsd_torch.testing`)
+the NumPy-facing dataclass that the environments, the task generators (:mod:`tlfsd_torch.tasks`)
 and the experiments use; its methods take and return NumPy arrays and call those functions.
 :func:`tlfsd_torch.metrics.box_clearance` is :func:`polyline_clearance` with input validation.
 """

@@ -28,7 +28,7 @@ from torch import Tensor
 
 from .errors import DimensionMismatchError, InputError, NonFiniteInputError
 from .geometry import box_tensors, polyline_clearance
-from .objective import laplacian_stencil, stencil_apply
+from .quadratic.objective import laplacian_stencil, stencil_apply
 
 __all__ = [
     "sse",
@@ -145,7 +145,7 @@ def curvature_difference(X: Any, Y: Any) -> Tensor:
 
     ``CRV = sum_i sum_d |(L X)_id - (L Y)_id|`` with the un-halved Laplacian ``L`` (diagonal 2,
     off-diagonals -1, boundary rows ``[2 -2 0 ...]`` and ``[... 0 -2 2]``), i.e.
-    :func:`tlfsd_torch.objective.laplacian_stencil` with ``halved=False``.
+    :func:`tlfsd_torch.quadratic.objective.laplacian_stencil` with ``halved=False``.
     """
     Xb, Yb, batched = _pair(X, Y)
     T = Xb.shape[-2]

@@ -2,12 +2,12 @@
 
 The model encodes each demonstration set by a GMM over ``(t, x)`` and GMR at ``T`` phases, and
 reproduces a trajectory under point constraints by minimising the quadratic TLFSD cost (see
-:mod:`tlfsd_torch.objective`) with a batched block-banded Cholesky (:mod:`tlfsd_torch.solver`).
+:mod:`tlfsd_torch.quadratic.objective`) with a batched block-banded Cholesky (:mod:`tlfsd_torch.quadratic.solver`).
 
 The failure weight stays below ``eta*`` (the paper's objective has no minimum above it; a
 *divergence budget*, :mod:`~tlfsd_torch.tlfsd.budget`, picks how far below), candidate *modes*
 (clusters of successful demos, :mod:`~tlfsd_torch.tlfsd.modes`) are solved in one batch, and the
-failed set keeps a certified *clearance* (:mod:`~tlfsd_torch.tlfsd.hazard`): where the quadratic
+failed set keeps a certified *clearance* (:mod:`~tlfsd_torch.clearance.hazard`): where the quadratic
 minimiser comes closer to the failed mean than the successful mean is, the reproduction is the
 certified local minimiser of the same cost under that clearance.
 
@@ -25,9 +25,10 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
+from .clearance.hazard import clear, clearance_info
 from .config import TLFSDConfig
-from .coordinates import COORDINATES, PAPER_ALPHA
 from .errors import DimensionMismatchError, RefitRequiredError
+from .quadratic.coordinates import COORDINATES, PAPER_ALPHA
 from .refine import refine as refine_fn
 from .tlfsd.buffers import FittedModule, buffer_name
 from .tlfsd.cost import objective_value
@@ -35,7 +36,6 @@ from .tlfsd.direct import Overrides, reproduce_direct
 from .tlfsd.distribution import sample as sample_fn
 from .tlfsd.distribution import trajectory_distribution as distribution_fn
 from .tlfsd.encoding import Encoding
-from .tlfsd.hazard import clear, clearance_info
 from .tlfsd.progress import FitProgress
 from .tlfsd.solve import parse, reproduction_info, solve
 from .tlfsd.state import FittedState, fit_state, prepare_demos
@@ -114,7 +114,7 @@ class TLFSD(FittedModule):
         GMM covariance regularisation, relative to the data variance per coordinate.
     coordinates : tuple of {"cartesian", "tangent", "laplacian"}
         Coordinate systems whose encodings enter the cost (paper Sec. V): ``X``, its tangent
-        ``G X`` and its Laplacian ``L X`` (:mod:`tlfsd_torch.coordinates`). The Cartesian
+        ``G X`` and its Laplacian ``L X`` (:mod:`tlfsd_torch.quadratic.coordinates`). The Cartesian
         encoding is always fitted. With the Laplacian the Hessian has block bandwidth 2.
     alpha : sequence of float, optional
         Weight of each coordinate's term, in the order of ``coordinates`` (default: equal). Only
@@ -122,7 +122,7 @@ class TLFSD(FittedModule):
         :func:`tlfsd_torch.tuning.tune` chooses them by gradient descent.
     failure, clearance, clearance_floor, clearance_ramp, bound
         How the failed set shapes a reproduction (:class:`~tlfsd_torch.config.TLFSDConfig`,
-        :mod:`tlfsd_torch.tlfsd.hazard`): Cartesian-only models keep a certified clearance from the
+        :mod:`tlfsd_torch.clearance.hazard`): Cartesian-only models keep a certified clearance from the
         failed mean by default (``failure="auto"``); ``failure="weight"``: the paper's term alone.
     dtype, device
         Of every tensor the model holds and returns (float64 by default); ``.to(...)`` moves both.
@@ -282,7 +282,7 @@ class TLFSD(FittedModule):
             terms of the solved objective), ``constraint_error`` (max distance to a constraint,
             data units), ``positive_definite``, ``constraint_mode``, ``time_s``, and ``clearance``
             (``failure="clearance"``: what the clearance from the failed set did, see
-            :func:`tlfsd_torch.tlfsd.hazard.clearance_info`; ``None`` otherwise). Batched calls
+            :func:`tlfsd_torch.clearance.hazard.clearance_info`; ``None`` otherwise). Batched calls
             give tensors of length ``B``.
         alpha, smoothness, failure_strength : float or Tensor, optional
             Override the model's settings for this call; tensors that require grad make the

@@ -39,13 +39,13 @@ def draw_crossings_2d(ax, model: Any, constraints: Mapping[int, Any], **kw) -> i
     """Draw the crossing balls a refined model keeps clear of (``model.crossings_``), at the radius kept.
 
     The radius and the balls left out (those that hold the start or the goal) are the clearance's
-    (:func:`tlfsd_torch.tlfsd.hazard.crossing_radii`, the floor in force times the chord). Dashed purple
+    (:func:`tlfsd_torch.clearance.hazard.crossing_radii`, the floor in force times the chord). Dashed purple
     circles by default (``kw`` overrides the style). Returns the number drawn.
     """
     import torch
     from matplotlib.patches import Circle
 
-    from .tlfsd.hazard import crossing_radii, default_floor
+    from .clearance.hazard import crossing_radii, default_floor
 
     balls = model.crossings_
     if balls is None or not model.config.clearing or len(constraints) < 2:

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import torch
 from torch import Tensor
 
+from .clearance.hazard import default_floor
 from .errors import ConstraintError, InputError
-from .tlfsd.hazard import default_floor
 
 if TYPE_CHECKING:
     from .model import TLFSD
@@ -136,7 +136,7 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     no failed demos yet: then the failed candidates become its failed set); its
     ``clearance_floor`` grows by :data:`FLOOR_GROWTH` (at least :data:`FIRST_FLOOR` of the
     chord), so the next reproduction keeps that clearance from the failed mean and from every
-    failed demo (:mod:`tlfsd_torch.tlfsd.hazard`); where it does not fit inside the bound it is
+    failed demo (:mod:`tlfsd_torch.clearance.hazard`); where it does not fit inside the bound it is
     bisected towards the last one (and the last one kept if none is certified or feasible). And
     where a failed candidate came within that floor of a failed demo, at any phase, both could
     have met the hazard there: those places become crossing balls (:func:`crossing_balls`,

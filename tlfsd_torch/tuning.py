@@ -23,11 +23,11 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
-from .coordinates import COORDINATES, coordinate_stencil
 from .errors import InputError
 from .metrics import curvature_difference
 from .model import TLFSD
-from .objective import stencil_apply
+from .quadratic.coordinates import COORDINATES, coordinate_stencil
+from .quadratic.objective import stencil_apply
 
 __all__ = ["TuningResult", "tune", "similarity_loss", "coordinate_distances", "failed_distance", "crv_to_set"]
 

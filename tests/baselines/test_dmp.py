@@ -9,7 +9,7 @@ import torch
 from tlfsd_torch.baselines.base import TrajectoryLearner
 from tlfsd_torch.baselines.dmp import DMP
 from tlfsd_torch.errors import ConstraintError, NoDemonstrationsError, NotFittedError
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 
 
 def synthetic_demo(T=100):

@@ -10,7 +10,7 @@ from tlfsd_torch.baselines.base import TrajectoryLearner
 from tlfsd_torch.baselines.lte import LTE
 from tlfsd_torch.errors import ConstraintError, NoDemonstrationsError, NotFittedError
 from tlfsd_torch.metrics import curvature_difference, sse, swept_error_area
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 
 
 def demo(T=60, n=2):

@@ -12,7 +12,7 @@ from tlfsd_torch.baselines.base import TrajectoryLearner
 from tlfsd_torch.baselines.gmr_wem import GMRwEM, paper_wem_weights
 from tlfsd_torch.errors import ConstraintError, InputError, NoDemonstrationsError, NotFittedError
 from tlfsd_torch.mixture import fit_gmm, gmr
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data
 
 
 def demos(T=60):

@@ -23,7 +23,7 @@ from tlfsd_torch.kinematics import (  # noqa: E402
     tool_down,
     urdf_text,
 )
-from tlfsd_torch.paper_data import find_data_dir, load_paper_data  # noqa: E402
+from tlfsd_torch.paper.data import find_data_dir, load_paper_data  # noqa: E402
 
 # Universal Robots' published UR5e DH table, typed in again here so that the check is independent
 # of the package's constants and URDF.

@@ -8,7 +8,7 @@ from torch import nn
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import NotFittedError
-from tlfsd_torch.testing import make_task
+from tlfsd_torch.tasks import make_task
 
 ALL = ("cartesian", "tangent", "laplacian")
 T = 40

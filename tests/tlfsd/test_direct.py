@@ -5,7 +5,7 @@ import torch
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
-from tlfsd_torch.testing import make_task
+from tlfsd_torch.tasks import make_task
 
 ALL = ("cartesian", "tangent", "laplacian")
 REL = 1e-5

@@ -12,7 +12,7 @@ from sklearn.metrics import adjusted_rand_score, silhouette_score
 
 from tlfsd_torch.errors import InputError, NonFiniteInputError
 from tlfsd_torch.preprocess import as_demo_set
-from tlfsd_torch.testing.scale_tasks import make_scale_task
+from tlfsd_torch.tasks.scale_tasks import make_scale_task
 from tlfsd_torch.tlfsd.discovery import discover_modes, pairwise_rms_distances, silhouette
 
 

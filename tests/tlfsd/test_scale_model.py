@@ -11,8 +11,8 @@ from sklearn.metrics import adjusted_rand_score
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.preprocess import as_demo_set
-from tlfsd_torch.testing import make_task
-from tlfsd_torch.testing.scale_tasks import make_scale_task
+from tlfsd_torch.tasks import make_task
+from tlfsd_torch.tasks.scale_tasks import make_scale_task
 from tlfsd_torch.tlfsd.discovery import discover_modes
 from tlfsd_torch.tlfsd.modes import HAZARD_POINTS, farthest_points, hazard_points, nearest_distances
 from tlfsd_torch.tlfsd.progress import FIT_STEPS, FitProgress

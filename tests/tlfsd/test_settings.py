@@ -9,7 +9,7 @@ from tlfsd_torch import TLFSD
 from tlfsd_torch.config import TLFSDConfig
 from tlfsd_torch.demo import fig1_problem
 from tlfsd_torch.errors import InputError, RefitRequiredError
-from tlfsd_torch.testing import make_task
+from tlfsd_torch.tasks import make_task
 
 ALL = ("cartesian", "tangent", "laplacian")
 T = 40

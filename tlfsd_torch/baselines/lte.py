@@ -31,10 +31,10 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ..constraints import parse_constraints
 from ..errors import InputError, NoDemonstrationsError, NotFittedError, TooFewPointsError
-from ..objective import laplacian_stencil
 from ..preprocess import Resampler, as_demo_set
+from ..quadratic.constraints import parse_constraints
+from ..quadratic.objective import laplacian_stencil
 
 __all__ = ["LTE"]
 

@@ -145,7 +145,7 @@ def _circle(c: np.ndarray, r: float) -> Any:
 def scene_kwargs(scene: Any) -> dict[str, Any]:
     """:class:`PointReachEnv` keyword arguments for the scene of a dataset the project generated.
 
-    ``scene`` is the dataset folder or its ``tlfsd_task.json`` (``datasets/generate.py`` writes it):
+    ``scene`` is the dataset folder or its ``tlfsd_task.json`` (``data/generate.py`` writes it):
     the hidden box, the goal, the start ball (centre the novel starts' mean, radius their largest
     distance from it), and :data:`MAX_STEP` and :data:`GOAL_TOLERANCE` times the scene's
     start-goal distance ``scale_m``. Raises :class:`~tlfsd_torch.errors.InputError` for a missing

@@ -20,8 +20,8 @@ import math
 import torch
 from torch import Tensor
 
-from ..constraints import Constraints, ConstraintTreatment
-from ..solver import band_matvec, banded_cholesky
+from ..quadratic.constraints import Constraints, ConstraintTreatment
+from ..quadratic.solver import band_matvec, banded_cholesky
 
 __all__ = ["critical_eta", "critical_eta_smooth", "rayleigh_bound", "BISECTION_CANDIDATES", "BISECTION_ROUNDS"]
 

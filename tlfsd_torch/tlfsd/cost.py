@@ -12,8 +12,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..constraints import Constraints
-from ..objective import quadratic_value
+from ..quadratic.constraints import Constraints
+from ..quadratic.objective import quadratic_value
 from .plan import treatment_of
 from .problem import Problem
 from .solve import reference_line

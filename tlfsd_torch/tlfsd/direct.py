@@ -18,7 +18,7 @@ from torch import Tensor
 
 from ..config import check_weights
 from ..errors import IndefiniteObjectiveError, InputError
-from ..solver import banded_cholesky
+from ..quadratic.solver import banded_cholesky
 from .certificate import critical_eta_smooth
 from .plan import treatment_of
 from .problem import Problem

@@ -15,7 +15,7 @@ points. With ``"penalty"`` constraints no point is pinned and the whole trajecto
 all samples); the pinned rows of ``U^{-1} z`` are set to zero, which is exact because they are
 decoupled identity blocks of ``Q_elim``.
 
-The clearance from the failed set (:mod:`~tlfsd_torch.tlfsd.hazard`) is not part of this
+The clearance from the failed set (:mod:`~tlfsd_torch.clearance.hazard`) is not part of this
 Gaussian: ``X*`` is the quadratic's minimiser, which equals :meth:`TLFSD.reproduce` wherever the
 clearance is not active (always with ``failure="weight"``).
 """
@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from ..errors import InputError
-from ..solver import band_to_dense
+from ..quadratic.solver import band_to_dense
 from .plan import treatment_of
 from .problem import Problem
 from .solve import Solution, solve

@@ -1,7 +1,7 @@
 """Encodings: the GMR of every demonstration set, mode and coordinate at the model's phases.
 
 Every set (each candidate mode of the successful demos, and the failed demos) is mapped into every
-encoded coordinate (``M X``, :func:`~tlfsd_torch.coordinates.coordinate_stencil`), fitted by one
+encoded coordinate (``M X``, :func:`~tlfsd_torch.quadratic.coordinates.coordinate_stencil`), fitted by one
 GMM over ``(t, M x)`` (:func:`~tlfsd_torch.mixture.fit_trajectory_gmm`: all sets and coordinates in
 one batched EM) and regressed on the phases ``t`` (GMR). The Cartesian encoding is always fitted:
 modes, hazards, ``lambda`` and ``TLFSD.gmr`` use it.
@@ -17,10 +17,10 @@ import torch
 from torch import Tensor
 
 from ..config import TLFSDConfig
-from ..coordinates import coordinate_stencil
 from ..errors import InputError
 from ..mixture import fit_trajectory_gmm, gmr
-from ..objective import stencil_apply
+from ..quadratic.coordinates import coordinate_stencil
+from ..quadratic.objective import stencil_apply
 from .modes import mode_groups
 
 __all__ = ["Encoding", "Encodings", "POINTS_PER_DEMO", "encode_sets", "encode_demos", "ENCODING_FIELDS"]

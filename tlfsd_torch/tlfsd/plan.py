@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import Tensor
 
-from ..constraints import Constraints, ConstraintTreatment
 from ..errors import IndefiniteObjectiveError
-from ..solver import BandedCholesky, band_matvec, banded_cholesky
+from ..quadratic.constraints import Constraints, ConstraintTreatment
+from ..quadratic.solver import BandedCholesky, band_matvec, banded_cholesky
 from .budget import eta_grid
 from .certificate import critical_eta
 from .terms import Terms, build_terms, penalty_reference

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..config import TLFSDConfig
-from ..coordinates import coordinate_stencil
-from ..objective import Stencil
+from ..quadratic.coordinates import coordinate_stencil
+from ..quadratic.objective import Stencil
 from .encoding import Encoding
 from .state import FittedState
 

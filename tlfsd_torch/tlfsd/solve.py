@@ -20,8 +20,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ..constraints import Constraints, parse_constraints
 from ..errors import ConstraintError
+from ..quadratic.constraints import Constraints, parse_constraints
 from .budget import affine, budget_choice
 from .modes import demo_cover, select_mode
 from .plan import Plan, build_plan, treatment_of

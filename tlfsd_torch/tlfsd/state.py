@@ -60,7 +60,7 @@ class FittedState:
         ``(P, n + 1)`` balls where a failed reproduction met a failed demonstration (centre, then the
         radius beyond the clearance floor; data units), learned by refinement
         (:func:`tlfsd_torch.refine.crossing_balls`) and kept clear of at every time
-        (:mod:`~tlfsd_torch.tlfsd.hazard`); ``None`` after a fit.
+        (:mod:`~tlfsd_torch.clearance.hazard`); ``None`` after a fit.
     """
 
     successful: Tensor

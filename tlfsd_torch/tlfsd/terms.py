@@ -2,7 +2,7 @@
 
 For every candidate ``c`` (a successful mode, or with no successful set a problem's reference
 line) the Hessian at failure weight ``eta`` is ``A_c - eta F_c`` and the right-hand side
-``a_c - eta f_c`` (see :mod:`tlfsd_torch.objective` for the band layout). With several
+``a_c - eta f_c`` (see :mod:`tlfsd_torch.quadratic.objective` for the band layout). With several
 coordinates the terms are summed with weights ``alpha_k / sum(alpha)``; the elastic weight is
 
     ``lambda = smoothness (T - 1)^2 alpha_cartesian / (s2 sum(alpha))``
@@ -44,8 +44,8 @@ import torch
 from torch import Tensor
 
 from ..config import TLFSDConfig
-from ..objective import elastic_band, quadratic_band, quadratic_value, stencil_apply
-from ..solver import banded_cholesky
+from ..quadratic.objective import elastic_band, quadratic_band, quadratic_value, stencil_apply
+from ..quadratic.solver import banded_cholesky
 
 if TYPE_CHECKING:
     from .problem import Problem

@@ -129,7 +129,7 @@ class _TLFSDReachEnv(EnvConfig):
         Episode limit in steps (default ``horizon + horizon // 5`` = 60).
     scene : str, optional
         A dataset folder (or its ``tlfsd_task.json``) written by the project's generators
-        (``datasets/reaching_2d_obstacle``): the env takes that scene's hidden box and goal, starts
+        (``data/reaching_2d_obstacle``): the env takes that scene's hidden box and goal, starts
         in the ball round its novel starts, and scales the speed limit and the goal tolerance by
         its start-goal distance (``scale_m``), so that a policy fitted on the dataset is judged where
         its demonstrations were recorded (point envs only).

@@ -2,7 +2,7 @@
 
 LeRobot's command lines import every installed distribution whose name starts with
 ``lerobot_policy_`` (``lerobot.utils.import_utils.register_third_party_plugins``). Importing this
-module imports :mod:`tlfsd_torch.lerobot_policy`, which registers ``TLFSDLeRobotConfig`` with
+module imports :mod:`tlfsd_torch.policies.lerobot_policy`, which registers ``TLFSDLeRobotConfig`` with
 ``PreTrainedConfig.register_subclass("tlfsd")``. LeRobot's factory then finds the rest in the config
 class's own module by its naming convention: ``get_policy_class("tlfsd")`` -> ``TLFSDLeRobotPolicy``
 (``TLFSDLeRobotConfig`` minus ``Config`` plus ``Policy``), ``make_pre_post_processors`` ->
@@ -16,7 +16,7 @@ unfitted model, and ``lerobot-train`` does not apply.
 
 from __future__ import annotations
 
-from tlfsd_torch.lerobot_policy import (
+from tlfsd_torch.policies.lerobot_policy import (
     NotTrainableError,
     TLFSDLeRobotConfig,
     TLFSDLeRobotPolicy,
