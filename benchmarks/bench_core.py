@@ -106,7 +106,7 @@ def clearance_rows_(add, R: int) -> None:
 def _clearance_case(add, R: int, n: int) -> None:
     from tlfsd_torch.tasks.rescue import make_rescue_task
     from tlfsd_torch.tlfsd.plan import treatment_of
-    from tlfsd_torch.tlfsd.solve import solve
+    from tlfsd_torch.tlfsd.solve import parse, solve
 
     task = make_rescue_task(np.random.default_rng(4 + n), n, seed=4 + n)
     model = TLFSD(n_points=100).fit(task.successful, task.failed)
@@ -119,7 +119,8 @@ def _clearance_case(add, R: int, n: int) -> None:
     many = {0: starts, -1: cons[-1]}
     _, info = model.reproduce(many, return_info=True)
     frac = float(info["clearance"]["solved"].double().mean())
-    sol = solve(model.problem(), many)
+    problem = model.problem()
+    sol = solve(problem, parse(problem, many))
     Hb = treatment_of(model.problem()).matrix(sol.plan.H[sol.candidate[:1], sol.grid[:1]], sol.cons)
     # baseline: one LAPACK banded factor + solve (scipy solveh_banded) per start, the least a
     # per-start loop pays for the quadratic alone (without any clearance)

@@ -1,9 +1,9 @@
-"""The package's shape, checked from its source (issue 11): no import cycles, no private names
-across modules (nor in tests and benchmarks), short functions, and a core that imports no
-integration and no task generator.
+"""The package's shape, checked from its source: no import cycles, no private names across
+modules (nor in tests, benchmarks and scripts), short functions, short files, and a core that
+imports no integration and no task generator.
 
-The import graph is read with :mod:`ast`, so it sees function-level (lazy) imports too; only
-imports under ``if TYPE_CHECKING:`` are left out, since they never run.
+The import graph is read with :mod:`ast`, so it sees function-level (lazy) imports too, and
+imports under ``if TYPE_CHECKING:``: they never run, but a cycle they close is a tangle all the same.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ CORE = ("errors", "config", "compat", "preprocess", "geometry", "quadratic", "mi
 # integrations and the task generators (tests and benchmarks)
 OUTSIDE_CORE = ("datasets", "policies", "envs", "kinematics", "cli", "tasks", "paper", "demo", "plotting")
 MAX_FUNCTION_LINES = 80
+MAX_FILE_LINES = 600
 
 
 def _module_name(path: Path) -> str:
@@ -38,24 +39,11 @@ def _module_name(path: Path) -> str:
 MODULES = {_module_name(p): p for p in sorted(PKG.rglob("*.py"))}
 
 
-def _is_type_checking(node: ast.If) -> bool:
-    t = node.test
-    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (
-        isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
-
-
-def _runtime_imports(tree: ast.AST):
-    """Every Import / ImportFrom node except those under ``if TYPE_CHECKING:``."""
-    stack = [tree]
-    while stack:
-        node = stack.pop()
-        for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and _is_type_checking(child):
-                stack.extend(child.orelse)
-                continue
-            if isinstance(child, ast.Import | ast.ImportFrom):
-                yield child
-            stack.append(child)
+def _imports(tree: ast.AST):
+    """Every Import / ImportFrom node, wherever it stands (``TYPE_CHECKING`` blocks and functions too)."""
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            yield node
 
 
 def _resolve(module: str, node: ast.ImportFrom) -> str:
@@ -85,7 +73,7 @@ def _targets(module: str, node: ast.AST) -> list[tuple[str, str | None]]:
 def _graph() -> dict[str, set[str]]:
     g: dict[str, set[str]] = {m: set() for m in MODULES}
     for m, p in MODULES.items():
-        for node in _runtime_imports(ast.parse(p.read_text())):
+        for node in _imports(ast.parse(p.read_text())):
             for target, _ in _targets(m, node):
                 # importing a.b.c runs a and a.b too, but those parents' own imports are their edges
                 if target in MODULES and target != m:
@@ -130,7 +118,7 @@ def test_no_import_cycle():
 def test_no_private_names_imported_across_modules():
     bad = []
     for m, p in MODULES.items():
-        for node in _runtime_imports(ast.parse(p.read_text())):
+        for node in _imports(ast.parse(p.read_text())):
             for target, name in _targets(m, node):
                 if name and name.startswith("_") and not name.startswith("__"):
                     bad.append(f"{m}: from {target} import {name}")
@@ -152,7 +140,7 @@ def _private_attribute_uses(path: Path) -> list[str]:
 
 
 def test_tests_and_benchmarks_use_no_private_names():
-    files = sorted((ROOT / "tests").rglob("*.py")) + sorted((ROOT / "benchmarks").rglob("*.py"))
+    files = [f for d in ("tests", "benchmarks", "scripts") for f in sorted((ROOT / d).rglob("*.py"))]
     bad = [u for f in files if f.name != Path(__file__).name for u in _private_attribute_uses(f)]
     # private module imports from our package in tests/benchmarks
     for f in files:
@@ -177,6 +165,17 @@ def test_functions_are_short():
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{p.relative_to(ROOT)}:{node.lineno} {node.name}: {n} lines")
     assert not long, "\n".join(long)
+
+
+def test_files_are_short():
+    long = [f"{p.relative_to(ROOT)}: {n} lines" for p in MODULES.values()
+            if (n := len(p.read_text().splitlines())) > MAX_FILE_LINES]
+    assert not long, "\n".join(long)
+
+
+def test_checker_sees_type_checking_imports():
+    tree = ast.parse("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from tlfsd_torch import model\n")
+    assert [n.module for n in _imports(tree) if isinstance(n, ast.ImportFrom)] == ["typing", "tlfsd_torch"]
 
 
 def test_model_is_a_thin_facade():

@@ -148,13 +148,13 @@ def test_paper_and_demo_dispatch(monkeypatch):
     import sys
     import types
 
+    import tlfsd_torch.demo as demo  # before the stand-in below: the demo imports the paper's reaching experiment
+
     seen = {}
     mod = types.ModuleType("tlfsd_torch.paper")
     mod.main = lambda argv: seen.setdefault("argv", argv) and 0
     monkeypatch.setitem(sys.modules, "tlfsd_torch.paper", mod)
     assert cli.main(["paper", "--only", "x"]) == 0 and seen["argv"] == ["--only", "x"]
-    import tlfsd_torch.demo as demo
-
     monkeypatch.setattr(demo, "run_demo", lambda out: seen.setdefault("demo", out))
     assert cli.main(["demo", "--out", "somewhere"]) == 0 and seen["demo"] == "somewhere"
     from tlfsd_torch.__main__ import main as dunder_main

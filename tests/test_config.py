@@ -67,3 +67,68 @@ def test_model_takes_the_config():
     assert [f.name for f in dataclasses.fields(TLFSDConfig)] == list(TLFSDConfig.field_names())
     with pytest.raises(InputError):
         coordinate_stencil("polar", 5)
+
+
+# solve-time settings with bad values: the message must not depend on where the setting comes from
+PER_CALL_BAD = [("smoothness", -1.0), ("smoothness", 0.0), ("failure_strength", 1.0), ("failure_strength", -0.1),
+                ("eta", -1.0), ("divergence_budget", float("nan")), ("budget", "none"), ("clearance", -1.0),
+                ("clearance_ramp", 0.9), ("bound", 0.0), ("constraint_mode", "soft"), ("alpha", (1.0, 2.0)),
+                ("strict", "yes"), ("failure", "both")]
+
+
+def _message(fn) -> tuple[type, str]:
+    with pytest.raises(InputError) as e:
+        fn()
+    return type(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("name,value", PER_CALL_BAD)
+def test_errors_are_identical_through_constructor_configure_and_call(tiny_fit, name, value):
+    model, cons = tiny_fit
+    import torch
+
+    through_init = _message(lambda: TLFSD(n_points=model.n_points, **{name: value}))
+    through_configure = _message(lambda: model.configure(**{name: value}))
+    through_call = _message(lambda: model.reproduce(cons, **{name: value}))
+    assert through_init == through_configure == through_call
+    if isinstance(value, float):  # a tensor is validated by its value
+        assert _message(lambda: model.reproduce(cons, **{name: torch.tensor(value, dtype=torch.float64)})) == through_init
+
+
+def test_encoding_settings_cannot_change_for_one_call(tiny_fit):
+    model, cons = tiny_fit
+    for name, value in (("n_components", 2), ("coordinates", ("cartesian", "tangent")), ("n_points", 20)):
+        with pytest.raises(InputError, match=f"{name} cannot change for one call"):
+            model.reproduce(cons, **{name: value})
+    with pytest.raises(InputError, match="unknown TLFSD settings"):
+        model.reproduce(cons, smoothnes=0.1)
+
+
+def test_a_call_setting_reuses_its_plan_and_equals_configure(tiny_fit):
+    model, cons = tiny_fit
+    X0 = model.reproduce(cons)
+    X1 = model.reproduce(cons, failure_strength=0.5, smoothness=0.02)
+    n = model.plan_cache_size
+    for _ in range(3):
+        assert torch_equal(model.reproduce(cons, failure_strength=0.5, smoothness=0.02), X1)
+    assert model.plan_cache_size == n  # nothing new built: the call's plan is kept like the model's own
+    assert torch_equal(model.reproduce(cons), X0) and model.plan_cache_size == n
+    other = TLFSD(n_points=model.n_points, failure_strength=0.5, smoothness=0.02)
+    other.load_state_dict(model.state_dict())
+    assert torch_equal(other.reproduce(cons), X1)  # the same as a model configured with them
+    assert model.smoothness == TLFSDConfig().smoothness  # the call changed nothing
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
+@pytest.fixture(scope="module")
+def tiny_fit():
+    from toydata import arcs
+
+    S, F = arcs(seed=3, n=2, M=3, N=2, T=30)
+    model = TLFSD(n_points=30).fit(S, F)
+    return model, {0: S[0][0], -1: S[0][-1]}

@@ -266,8 +266,9 @@ def test_generated_tasks(kind, need):
 
 def test_demo_fallback_runs_without_paper_data(tmp_path, monkeypatch):
     import tlfsd_torch.demo as demo
+    import tlfsd_torch.paper.reaching as reaching
 
-    monkeypatch.setattr(demo, "find_data_dir", lambda: None)
+    monkeypatch.setattr(reaching, "find_data_dir", lambda: None)
     path = demo.run_demo(tmp_path)
     assert path.is_file() and path.stat().st_size > 10_000
 

@@ -1,7 +1,7 @@
 """Every hyperparameter of :class:`~tlfsd_torch.TLFSD` in one frozen, validated, hashable object.
 
 :class:`TLFSDConfig` is the single source of truth for the model's settings: the model reads them
-from it, the plan cache keys on it (so a changed setting can never meet a stale plan), ``io`` saves
+from it, the model's memo keys on it (so a changed setting can never meet a stale plan), ``io`` saves
 it as JSON (:meth:`TLFSDConfig.to_dict` / :meth:`TLFSDConfig.from_dict`) and the command line
 derives its options and defaults from :func:`dataclasses.fields`.
 
@@ -14,6 +14,9 @@ The fields fall in three groups by what a change after ``fit`` needs:
   ``reg_covar``, ``modes``, ``coordinates``): a new encoding of the stored (resampled)
   demonstrations, which the model redoes itself, bit-identical to a fresh fit.
 - everything else (smoothness, failure weight, budget, constraints, alpha, ...): only the solve.
+  These may also change for one call (``model.reproduce(cons, failure_strength=0.5)``):
+  :meth:`TLFSDConfig.for_call` validates them exactly as the constructor does and gives the
+  config of that call, whose plans the model keeps like its own.
 
 >>> cfg = TLFSDConfig(smoothness=0.02)
 >>> cfg.replace(failure_strength=0.5).failure_strength
@@ -77,6 +80,17 @@ def _finite(name: str, value: Any, *, positive: bool = False, allow_none: bool =
         raise InputError(f"{name} must be a number, got {value!r}") from None
     if not math.isfinite(v) or (positive and v <= 0) or (not positive and v < 0):
         raise InputError(f"{name} must be a finite {'positive' if positive else 'non-negative'} number, got {value!r}")
+
+
+def _is_tensor(v: Any) -> bool:
+    return hasattr(v, "detach") and hasattr(v, "requires_grad")
+
+
+def _number(v: Any) -> Any:
+    """A one-element tensor as a Python float (detached); anything else as given."""
+    if _is_tensor(v) and v.numel() == 1:
+        return float(v.detach())
+    return v
 
 
 def check_weights(alpha: Any, coordinates: tuple[str, ...], *, hint: str = "") -> tuple[float, ...]:
@@ -179,6 +193,8 @@ class TLFSDConfig:
     RESAMPLING_FIELDS: ClassVar[frozenset[str]] = frozenset({"n_points", "resample"})
     ENCODING_FIELDS: ClassVar[frozenset[str]] = frozenset(
         {"n_components", "k_range", "covariance", "reg_covar", "modes", "coordinates"})
+    #: per-call settings a reproduction is differentiable in when they are given as tensors
+    DIFFERENTIABLE_FIELDS: ClassVar[frozenset[str]] = frozenset({"alpha", "smoothness", "failure_strength"})
 
     def __post_init__(self) -> None:
         self._normalise()
@@ -315,6 +331,31 @@ class TLFSDConfig:
         if unknown:
             raise InputError(f"unknown TLFSD settings {sorted(unknown)}; known: {list(self.field_names())}")
         return dataclasses.replace(self, **changes)
+
+    def for_call(self, **settings: Any) -> tuple[TLFSDConfig, dict[str, Any]]:
+        """The config of one reproduction with ``settings`` changed, and the settings given as tensors.
+
+        Every setting but the encoding and resampling ones may change per call (``None``: as
+        configured). Values are validated by :meth:`replace`, so a bad value raises the same
+        :class:`InputError` as in the constructor or ``configure``. Tensors are validated by their
+        values; those of :attr:`DIFFERENTIABLE_FIELDS` are also returned (the reproduction is then
+        differentiable in them), the others are used as numbers.
+
+        Raises
+        ------
+        InputError
+            For an encoding or resampling setting (they decide the fitted encodings: use
+            ``model.configure``), an unknown name, or a bad value.
+        """
+        given = {k: v for k, v in settings.items() if v is not None}
+        fixed = sorted(set(given) & (self.ENCODING_FIELDS | self.RESAMPLING_FIELDS))
+        if fixed:
+            raise InputError(f"{', '.join(fixed)} cannot change for one call: the fitted encodings depend on it; "
+                             f"use model.configure({fixed[0]}=...) instead")
+        tensors = {k: v for k, v in given.items() if _is_tensor(v)}
+        plain = {k: _number(v) if k != "alpha" else v for k, v in given.items()}
+        config = self.replace(**plain) if plain else self
+        return config, {k: v for k, v in tensors.items() if k in self.DIFFERENTIABLE_FIELDS}
 
     def changed_fields(self, other: TLFSDConfig) -> frozenset[str]:
         """Names of the fields whose values differ from ``other``'s."""

@@ -32,7 +32,7 @@ from .quadratic.coordinates import COORDINATES, PAPER_ALPHA
 from .refine import refine as refine_fn
 from .tlfsd.buffers import FittedModule, buffer_name
 from .tlfsd.cost import objective_value
-from .tlfsd.direct import Overrides, reproduce_direct
+from .tlfsd.direct import reproduce_direct
 from .tlfsd.distribution import sample as sample_fn
 from .tlfsd.distribution import trajectory_distribution as distribution_fn
 from .tlfsd.encoding import Encoding
@@ -217,42 +217,6 @@ class TLFSD(FittedModule):
         model.load_state_dict({buffer_name(k): v for k, v in state.items()})
         return model
 
-    # ------------------------------------------------------------------ fitted attributes
-    def _fitted_attr(self, name: str) -> FittedState:
-        if not self._keys:
-            raise AttributeError(f"{name} is set by fit()")
-        return self.fitted()
-
-    successful_ = property(lambda self: self._fitted_attr("successful_").successful,
-                           doc="``(M, T, n)`` resampled successful demos.")
-    failed_ = property(lambda self: self._fitted_attr("failed_").failed, doc="``(N, T, n)`` resampled failed demos.")
-    t_ = property(lambda self: self._fitted_attr("t_").t, doc="``(T,)`` phases.")
-    n_dims_ = property(lambda self: int(self._fitted_attr("n_dims_").successful.shape[-1]),
-                       doc="Spatial dimension ``n``.")
-    mode_labels_ = property(lambda self: self._fitted_attr("mode_labels_").mode_labels,
-                            doc="``(M,)`` long: discovered mode of every successful demo (0 the largest; all 0 "
-                                "with the modes off, ``modes='none'`` or strict; None if loaded from an older state).")
-    hazard_ = property(lambda self: self._fitted_attr("hazard_").hazard, doc="``(H, n)`` hazard points, or None.")
-    encodings_ = property(lambda self: list(self._fitted_attr("encodings_").encodings.modes),
-                          doc="Cartesian :class:`Encoding` of every successful mode (mode 0: the whole set).")
-    failed_encoding_ = property(lambda self: self._fitted_attr("failed_encoding_").encodings.failed_cartesian,
-                                doc="Cartesian :class:`Encoding` of the failed set, or None.")
-    coord_encodings_ = property(lambda self: {c: list(v) for c, v in
-                                              self._fitted_attr("coord_encodings_").encodings.successful.items()},
-                                doc="Per encoded coordinate, the encodings of the successful modes.")
-    coord_failed_ = property(lambda self: dict(self._fitted_attr("coord_failed_").encodings.failed),
-                             doc="Per encoded coordinate, the failed set's encoding (or None).")
-
-    @property
-    def encoded_coordinates(self) -> tuple[str, ...]:
-        """Coordinate systems the model encodes: Cartesian always, then the other cost terms."""
-        return self._config.encoded_coordinates
-
-    @property
-    def modes_(self) -> list[tuple[int, ...]]:
-        """Successful-demo indices of every mode (mode 0 is the whole set)."""
-        return [e.members for e in self.fitted().encodings.modes]
-
     def gmr(self, which: Literal["successful", "failed"] = "successful", mode: int = 0,
             coordinate: str = "cartesian") -> tuple[Tensor, Tensor]:
         """GMR mean ``(T, n)`` and covariance ``(T, n, n)`` of a set at the model's phases.
@@ -266,7 +230,7 @@ class TLFSD(FittedModule):
 
     # ------------------------------------------------------------------ reproduction
     def reproduce(self, constraints: dict | None = None, *, return_info: bool = False, alpha: Any = None,
-                  smoothness: Any = None, failure_strength: Any = None):
+                  smoothness: Any = None, failure_strength: Any = None, **settings: Any):
         """Reproduce a trajectory under point constraints.
 
         Parameters
@@ -282,12 +246,14 @@ class TLFSD(FittedModule):
             terms of the solved objective), ``constraint_error`` (max distance to a constraint,
             data units), ``positive_definite``, ``constraint_mode``, ``time_s``, and ``clearance``
             (``failure="clearance"``: what the clearance from the failed set did, see
-            :func:`tlfsd_torch.clearance.hazard.clearance_info`; ``None`` otherwise). Batched calls
+            :func:`tlfsd_torch.clearance.clearance_info`; ``None`` otherwise). Batched calls
             give tensors of length ``B``.
-        alpha, smoothness, failure_strength : float or Tensor, optional
-            Override the model's settings for this call; tensors that require grad make the
-            reproduction differentiable in them (:mod:`tlfsd_torch.tlfsd.direct`). The result is
-            differentiable in the constraint values in every case.
+        alpha, smoothness, failure_strength, **settings
+            Settings for this call only (any but the encoding ones, e.g. ``clearance_floor=0.2``),
+            validated as in the constructor; the model keeps the plans of a call's settings like
+            its own. ``alpha``, ``smoothness`` and ``failure_strength`` may be tensors: the
+            reproduction is then differentiable in them (:mod:`tlfsd_torch.tlfsd.direct`). The
+            result is differentiable in the constraint values in every case.
 
         Returns
         -------
@@ -295,17 +261,19 @@ class TLFSD(FittedModule):
             ``(n_points, n)``, or ``(B, n_points, n)`` for batched constraints.
         """
         t0 = time.perf_counter()
-        problem = self.problem()
-        ov = Overrides.checked(problem, alpha, smoothness, failure_strength)
-        sol = reproduce_direct(problem, constraints, ov) if ov.given else solve(problem, constraints)
-        sol, cleared = clear(problem, sol)  # the failed set's clearance (tlfsd/hazard.py)
+        config, tensors = self._config.for_call(alpha=alpha, smoothness=smoothness,
+                                                failure_strength=failure_strength, **settings)
+        problem = self.problem(config)
+        cons = parse(problem, constraints)
+        sol = reproduce_direct(problem, cons, tensors) if tensors else solve(problem, cons)
+        sol, cleared = clear(problem, sol)  # the failed set's clearance (tlfsd_torch.clearance)
         if not torch.isfinite(sol.X).all():
             raise FloatingPointError("non-finite reproduction; please report this with your data")
-        X = sol.X if sol.cons.batched else sol.X[0]
+        X = sol.X if cons.batched else sol.X[0]
         if not return_info:
             return X
         info = reproduction_info(problem, sol, time.perf_counter() - t0)
-        return X, {**info, "clearance": clearance_info(cleared, sol.X, sol.cons.batched)}
+        return X, {**info, "clearance": clearance_info(cleared, sol.X, cons.batched)}
 
     def sample(self, constraints: dict | None = None, n_samples: int = 1, *,
                generator: torch.Generator | None = None, return_info: bool = False):
@@ -330,7 +298,8 @@ class TLFSD(FittedModule):
         Tensor
             ``(n_samples, T, n)``, or ``(B, n_samples, T, n)`` for batched constraints.
         """
-        X, sol = sample_fn(self.problem(), constraints, n_samples, generator)
+        problem = self.problem()
+        X, sol = sample_fn(problem, parse(problem, constraints), n_samples, generator)
         one = not sol.cons.batched
         if not return_info:
             return X[0] if one else X
@@ -350,7 +319,8 @@ class TLFSD(FittedModule):
             (point-major): ``Q_ff^{-1}`` on the free points, zero rows and columns at pinned points
             (``"exact"`` constraints).
         """
-        X, cov, sol = distribution_fn(self.problem(), constraints)
+        problem = self.problem()
+        X, cov, sol = distribution_fn(problem, parse(problem, constraints))
         return (X, cov) if sol.cons.batched else (X[0], cov[0])
 
     def refine(self, constraints: dict | None, label: Any, *, max_iterations: int = 5, n_candidates: int = 1,
@@ -383,9 +353,9 @@ class TLFSD(FittedModule):
         cons = parse(problem, constraints)
         if eta is None or mode is None:
             with torch.no_grad():
-                _, info = self.reproduce(constraints, return_info=True)
-            eta = float(info["eta"]) if eta is None else eta
-            mode = int(info["mode"]) if mode is None else mode
+                sol = solve(problem, cons)  # the quadratic's choice; the clearance changes neither
+            eta = float(sol.eta[0]) if eta is None else eta
+            mode = int(sol.mode[0]) if mode is None else mode
         return objective_value(problem, Xt, cons, eta, mode)
 
     def extra_repr(self) -> str:

@@ -11,20 +11,34 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 import torch
 from torch import Tensor
 
 from .clearance.hazard import default_floor
+from .config import TLFSDConfig
 from .errors import ConstraintError, InputError
 
-if TYPE_CHECKING:
-    from .model import TLFSD
-
-__all__ = ["RefinementStep", "RefinementHistory", "refine", "crossing_balls", "console_labeller"]
+__all__ = ["RefinementStep", "RefinementHistory", "Refinable", "refine", "crossing_balls", "console_labeller"]
 
 Labeller = Callable[[Tensor], bool]
+
+
+class Refinable(Protocol):
+    """What :func:`refine` uses of a model (:class:`~tlfsd_torch.TLFSD` has it all)."""
+
+    config: TLFSDConfig
+    successful_: Tensor
+    failed_: Tensor
+    crossings_: Tensor | None
+
+    def check_fitted(self) -> None: ...
+    def fit(self, successful: Any = None, failed: Any = None) -> Any: ...
+    def reproduce(self, constraints: dict | None = None, **kwargs: Any) -> Any: ...
+    def sample(self, constraints: dict | None = None, n_samples: int = 1, **kwargs: Any) -> Tensor: ...
+    def set_crossings(self, crossings: Any) -> Any: ...
+    def configure(self, **changes: Any) -> Any: ...
 
 
 class RefinementStep(NamedTuple):
@@ -119,7 +133,7 @@ class RefinementHistory:
         return ax
 
 
-def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_iterations: int = 5,
+def refine(model: Refinable, constraints: dict | None, label: Labeller, *, max_iterations: int = 5,
            n_candidates: int = 1, successful: Any = None, failed: Any = None,
            generator: torch.Generator | None = None) -> RefinementHistory:
     """Refine a model by labelling its own reproductions (paper Sec. IV-E).
@@ -147,8 +161,9 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     Parameters
     ----------
     model : TLFSD
-        Refitted in place (its hyper-parameters are kept); with the clearance, not refitted but its
-        ``clearance_floor`` grown.
+        Refitted in place (its hyper-parameters are kept); with the clearance, not refitted: each
+        iteration reproduces at its floor (a per-call setting), and the model keeps the last one
+        (``clearance_floor``) and the crossing balls it learned.
     constraints : dict
         Single (unbatched) constraints, as for :meth:`TLFSD.reproduce`.
     label : callable
@@ -168,22 +183,17 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
     _check_arguments(max_iterations, n_candidates, label)
     if successful is None and failed is None:
         model.check_fitted()
-        S, F = model.successful_, model.failed_
     else:  # fit the raw demos once (resampling the resampled ones again would move them)
         model.fit(successful=successful, failed=failed)
-        S, F = model.successful_, model.failed_
+    S, F = model.successful_, model.failed_
     cons = dict(constraints or {})
     hist = RefinementHistory(model=model, constraints=cons)
     hist.initial_demos = [(x.detach().cpu().numpy(), True) for x in S] + [(x.detach().cpu().numpy(), False) for x in F]
     floor: tuple[float, float] | None = None  # (the floor used, the next one to try)
+    used: float | None = None  # the floor of the last reproduction, where refinement chose it
     given, proved = model.crossings_, []  # the model's own crossing balls; the failed candidates so far
     for it in range(1, max_iterations + 1):
-        X = _reproduce(model, cons, floor)
-        if X.ndim != 2:
-            raise ConstraintError("refine() takes single (unbatched) constraint values")
-        cands = [X]
-        if n_candidates > 1:
-            cands += list(model.sample(cons, n_candidates - 1, generator=generator))
+        cands, used = _candidates(model, cons, floor, used, n_candidates, generator)
         labels = [bool(label(c)) for c in cands]
         hist.steps += [RefinementStep(it, c, lab) for c, lab in zip(cands, labels, strict=True)]
         if any(labels):
@@ -193,20 +203,34 @@ def refine(model: TLFSD, constraints: dict | None, label: Labeller, *, max_itera
             break
         if model.config.clearing and F.shape[0]:  # every candidate failed: learn from it, no refit
             proved.append(torch.stack(cands))
-            floor = _learn(model, S.shape[0] > 0, F, proved, given)
+            current = used if used is not None else default_floor(model.config, S.shape[0] > 0)
+            floor = _learn(model, F, proved, given, current)
             continue
         bad = [c for c, lab in zip(cands, labels, strict=True) if not lab]
         F = torch.cat([F, torch.stack(bad)])
         model.fit(successful=S if S.shape[0] else None, failed=F if F.shape[0] else None)
+    if used is not None:  # the final model reproduces the last candidate
+        model.configure(clearance_floor=used)
     return hist
 
 
-def _learn(model: TLFSD, has_successful: bool, F: Tensor, proved: list[Tensor], given: Tensor | None
+def _candidates(model: Refinable, cons: dict, floor: tuple[float, float] | None, used: float | None,
+                n_candidates: int, generator: torch.Generator | None) -> tuple[list[Tensor], float | None]:
+    """One iteration's candidates (the reproduction, then samples) and the floor the reproduction used."""
+    X, used = _reproduce(model, cons, floor, used)
+    if X.ndim != 2:
+        raise ConstraintError("refine() takes single (unbatched) constraint values")
+    cands = [X]
+    if n_candidates > 1:
+        cands += list(model.sample(cons, n_candidates - 1, generator=generator))
+    return cands, used
+
+
+def _learn(model: Refinable, F: Tensor, proved: list[Tensor], given: Tensor | None, used: float
            ) -> tuple[float, float]:
-    """What the failed candidates ``proved`` (every iteration's, ``(C, T, n)`` each) teach a clearing model:
-    the crossing balls (:func:`crossing_balls`, clustered again with the earlier ones: no duplicates; after
-    the model's own ``given``) and the floor to try next, ``(used, next)``."""
-    used = default_floor(model.config, has_successful)
+    """What the failed candidates ``proved`` (every iteration's, ``(C, T, n)`` each) teach a clearing model
+    reproducing at the floor ``used``: the crossing balls (:func:`crossing_balls`, clustered again with the
+    earlier ones: no duplicates; after the model's own ``given``) and the floor to try next, ``(used, next)``."""
     X = proved[-1][0]
     new = crossing_balls(F, torch.cat(proved), max(used, FIRST_FLOOR) * float((X[-1] - X[0]).norm()))
     if new.shape[0]:
@@ -272,25 +296,25 @@ FLOOR_GROWTH = 2.0  # the clearance floor's growth per failed iteration
 FIRST_FLOOR = 0.1  # the least floor refinement tries after a failure (a fraction of the chord)
 
 
-def _reproduce(model: TLFSD, cons: dict, floor: tuple[float, float] | None) -> Tensor:
-    """The reproduction under the clearance floor ``floor = (previous, next)`` (fractions of the chord).
+def _reproduce(model: Refinable, cons: dict, floor: tuple[float, float] | None, used: float | None
+               ) -> tuple[Tensor, float | None]:
+    """The reproduction under the clearance floor ``floor = (previous, next)`` (fractions of the chord),
+    and the floor it used (``used`` where ``floor`` is None: the model's own, or the last one chosen).
 
-    ``next`` becomes the model's ``clearance_floor``; where it does not fit (the clearance
-    solution is neither certified nor feasible, e.g. the floor does not fit inside the bound) it
-    is bisected towards ``previous``, three times at most. ``None``: the model as it is.
+    ``next`` is a per-call setting (the model is not changed); where it does not fit (the
+    clearance solution is neither certified nor feasible, e.g. the floor does not fit inside the
+    bound) it is bisected towards ``previous``, three times at most.
     """
     if floor is None:
-        return model.reproduce(cons)
+        return model.reproduce(cons, clearance_floor=used), used
     lo, hi = floor
     for _ in range(4):
-        model.configure(clearance_floor=hi)
-        X, info = model.reproduce(cons, return_info=True)
+        X, info = model.reproduce(cons, return_info=True, clearance_floor=hi)
         c = info["clearance"]
         if X.ndim != 2 or c is None or bool(c["certified"]) or float(c["min_margin"]) >= -1e-9:
-            return X  # certified, or at least clear of every row and inside the bound: worth a label
+            return X, hi  # certified, or at least clear of every row and inside the bound: worth a label
         hi = 0.5 * (lo + hi)
-    model.configure(clearance_floor=lo)  # none fits: the last floor, which did
-    return model.reproduce(cons)
+    return model.reproduce(cons, clearance_floor=lo), lo  # none fits: the last floor, which did
 
 
 def console_labeller(show: bool = True, *, prompt: str = "Was this reproduction successful? [y/n] ",

@@ -20,7 +20,7 @@ from tlfsd_torch.errors import InputError
 from tlfsd_torch.quadratic.solver import banded_cholesky
 from tlfsd_torch.tasks.rescue import make_rescue_task
 from tlfsd_torch.tlfsd.plan import treatment_of
-from tlfsd_torch.tlfsd.solve import solve
+from tlfsd_torch.tlfsd.solve import parse, solve
 
 D = torch.float64
 
@@ -31,7 +31,7 @@ def rescue_problem(seed: int, n: int):
     model = TLFSD().fit(task.successful, task.failed)
     problem = model.problem()
     with torch.no_grad():
-        sol = solve(problem, task.constraints)
+        sol = solve(problem, parse(problem, task.constraints))
         rows = clearance_rows(problem, sol)
         if not bool(violation(rows, sol.X)[0] > 1e-12):
             return None
@@ -154,7 +154,7 @@ def test_a_saddle_is_flagged_and_the_model_falls_back_to_the_general_solver():
     many = {0: starts[[31, 351, 929]], -1: cons[-1]}
     problem = model.problem()
     with torch.no_grad():
-        sol = solve(problem, many)
+        sol = solve(problem, parse(problem, many))
         rows = clearance_rows(problem, sol)
         assert bool((violation(rows, sol.X) > 1e-12).all())
         Hb = treatment_of(problem).matrix(sol.plan.H[sol.candidate[:1], sol.grid[:1]], sol.cons)

@@ -124,11 +124,11 @@ def test_matches_the_interior_point_reference(rescue_tasks, fitted):
 
     from tlfsd_torch.clearance.hazard import clearance_rows
     from tlfsd_torch.tlfsd.plan import treatment_of
-    from tlfsd_torch.tlfsd.solve import solve
+    from tlfsd_torch.tlfsd.solve import parse, solve
 
     task, model = rescue_tasks[0], fitted[0]
     problem = model.problem()
-    sol = solve(problem, task.constraints)
+    sol = solve(problem, parse(problem, task.constraints))
     rows = clearance_rows(problem, sol)
     Hb = treatment_of(problem).matrix(sol.plan.H[sol.candidate, sol.grid], sol.cons)
     x_ref, mu_ref, cert = reference_solve(sol.X, Hb, rows, sol.cons.index)

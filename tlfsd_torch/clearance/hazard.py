@@ -233,8 +233,7 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     base, fb, ref = _mode_rows(problem, sol, fl > 0)
     mf = problem.failed.mean.detach()
     L = _length(cons, ref).detach()
-    ramp = problem.cache.get(problem.state, cfg, (cons.key, "ramp"),
-                             lambda: clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X.detach()))
+    ramp = problem.cached((cons.key, "ramp"), lambda: clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X.detach()))
     r0 = torch.maximum(base, fl * L[:, None]) if fl > 0 else base.clamp_min(0.0)
     m = _repellers(problem, R, fl > 0)
     K = m.shape[1]
@@ -329,8 +328,8 @@ def _mode_rows(problem: Problem, sol: Solution, demos: bool) -> tuple[Tensor, Te
         return base, _push_directions(problem, r1, demos)
 
     if sol.band is None:
-        parts = [problem.cache.get(problem.state, problem.config, (sol.cons.key, "clearance", int(k), demos),
-                                   lambda j=j: compute(j[None])) for k, j in zip(uniq.tolist(), first, strict=True)]
+        parts = [problem.cached((sol.cons.key, "clearance", int(k), demos), lambda j=j: compute(j[None]))
+                 for k, j in zip(uniq.tolist(), first, strict=True)]
         base, fb = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
     else:
         base, fb = compute(first)
@@ -413,7 +412,7 @@ def _inverse(problem: Problem, sol: Solution, idx: Tensor) -> tuple[Any, Tensor]
             Hb = _band(problem, sol, idx[:1])
             return _operator(Hb), Hb
 
-        return problem.cache.get(problem.state, problem.config, key, build)
+        return problem.cached(key, build)
     Hb = _band(problem, sol, idx if own else idx[:1])
     return _operator(Hb), Hb
 

@@ -16,8 +16,11 @@ progress
 state
     :class:`FittedState`: demos, phases, encodings, hazard, tube; the flat ``{name: tensor}`` form
     the model's buffers and ``io`` hold.
+memo
+    :class:`Memo`: the one store of derived values (plans, rows, weights), per state and settings.
 problem
-    :class:`Problem`: a fitted state under one :class:`~tlfsd_torch.config.TLFSDConfig`.
+    :class:`Problem`: a fitted state under one :class:`~tlfsd_torch.config.TLFSDConfig` (the
+    model's, or one call's), and the memo.
 terms
     :class:`Terms`: the bands ``A, a, F, f``, ``lambda`` and the failed weights ``w_t``.
 certificate
@@ -25,22 +28,11 @@ certificate
 budget
     The eta grid and the divergence budget's choice on it (trust region or tube).
 plan
-    :class:`Plan` (factors and affine basis per constraint index set) and :class:`PlanCache`.
+    :class:`Plan`: factors, affine basis and budget metric per constraint index set.
 solve
     :class:`Solution`: one batched reproduction, and its ``info`` dict.
 direct
     The reproduction differentiable in ``alpha`` / ``smoothness`` / ``failure_strength``.
-hazard
-    The clearance from the failed set (``failure="clearance"``): the rows (repellers, radii, the
-    bound) and where the quadratic's solution violates them, the certified local minimiser.
-active_set
-    The batched solver of the clearance problem (sequential convex / SQP steps, dual QPs on blocks
-    of ``H^{-1}``), its certificate and the implicit step that keeps it differentiable.
-contact
-    The fast path for one repeller without a bound: a primal-dual active-set Newton method on the
-    contacts, certified by the same certificate (the general solver takes what it does not certify).
-clearance
-    The interior-point reference the active-set solver is tested against (the issue-13 prototype).
 distribution
     Samples and the dense mean / covariance of the Gaussian the objective defines.
 cost
@@ -48,10 +40,11 @@ cost
 """
 
 from .encoding import Encoding, Encodings
-from .plan import Plan, PlanCache
+from .memo import Memo
+from .plan import Plan
 from .problem import Problem
 from .solve import Solution
 from .state import FittedState
 from .terms import Terms
 
-__all__ = ["Encoding", "Encodings", "FittedState", "Problem", "Terms", "Plan", "PlanCache", "Solution"]
+__all__ = ["Encoding", "Encodings", "FittedState", "Problem", "Terms", "Plan", "Memo", "Solution"]

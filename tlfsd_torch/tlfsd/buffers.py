@@ -9,8 +9,9 @@ like its key with ``__`` for the dots (``cartesian.successful.mean`` ->
 - ``state_dict()`` holds the fitted state; ``load_state_dict()`` into an *unfitted* module of the
   same settings allocates the buffers from the incoming shapes first (in
   ``_load_from_state_dict``, so it also works where the module is a submodule of another one);
-- the typed view (:class:`~tlfsd_torch.tlfsd.state.FittedState`) and the plan cache are dropped
-  whenever the buffers change (a fit, a load, a conversion), and rebuilt on demand.
+- the typed view (:class:`~tlfsd_torch.tlfsd.state.FittedState`) and the memo
+  (:class:`~tlfsd_torch.tlfsd.memo.Memo`: plans and other derived values) are dropped whenever
+  the buffers change (a fit, a load, a conversion), and rebuilt on demand.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from torch import Tensor, nn
 
 from ..config import TLFSDConfig
 from ..errors import InputError, NotFittedError
-from .plan import PlanCache
+from .memo import Memo
 from .problem import Problem
 from .state import FittedState
 
@@ -54,7 +55,7 @@ class FittedModule(nn.Module):
         self._device = torch.device(device) if device is not None else torch.device("cpu")
         self._keys: tuple[str, ...] = ()  # the fitted-state keys held as buffers
         self._view: FittedState | None = None
-        self._cache = PlanCache()
+        self._memo = Memo()
 
     @property
     def config(self) -> TLFSDConfig:
@@ -75,8 +76,9 @@ class FittedModule(nn.Module):
 
     @property
     def plan_cache_size(self) -> int:
-        """Number of cached plans (constraint index sets solved under the current settings)."""
-        return len(self._cache)
+        """Number of values the memo keeps (plans per constraint index set and settings, and what
+        they derive); 0 after a fit, a load or a conversion."""
+        return len(self._memo)
 
     def check_fitted(self) -> None:
         """Raise :class:`~tlfsd_torch.errors.NotFittedError` unless a fit (or a load) ran."""
@@ -97,10 +99,47 @@ class FittedModule(nn.Module):
         bufs = dict(self.named_buffers(recurse=False))
         return {k: bufs[buffer_name(k)].detach().contiguous() for k in self._keys}
 
-    def problem(self) -> Problem:
-        """The fitted state, the settings and the plan cache as one :class:`~tlfsd_torch.tlfsd.problem.Problem`
-        (what every step of :mod:`tlfsd_torch.tlfsd` takes; rebuilt on each call, so never stale)."""
-        return Problem(self.fitted(), self._config, self._cache)
+    # ------------------------------------------------------------------ fitted attributes
+    def _fitted_attr(self, name: str) -> FittedState:
+        if not self._keys:
+            raise AttributeError(f"{name} is set by fit()")
+        return self.fitted()
+
+    successful_ = property(lambda self: self._fitted_attr("successful_").successful,
+                           doc="``(M, T, n)`` resampled successful demos.")
+    failed_ = property(lambda self: self._fitted_attr("failed_").failed, doc="``(N, T, n)`` resampled failed demos.")
+    t_ = property(lambda self: self._fitted_attr("t_").t, doc="``(T,)`` phases.")
+    n_dims_ = property(lambda self: int(self._fitted_attr("n_dims_").successful.shape[-1]),
+                       doc="Spatial dimension ``n``.")
+    mode_labels_ = property(lambda self: self._fitted_attr("mode_labels_").mode_labels,
+                            doc="``(M,)`` long: discovered mode of every successful demo (0 the largest; all 0 "
+                                "with the modes off, ``modes='none'`` or strict; None if loaded from an older state).")
+    hazard_ = property(lambda self: self._fitted_attr("hazard_").hazard, doc="``(H, n)`` hazard points, or None.")
+    encodings_ = property(lambda self: list(self._fitted_attr("encodings_").encodings.modes),
+                          doc="Cartesian :class:`Encoding` of every successful mode (mode 0: the whole set).")
+    failed_encoding_ = property(lambda self: self._fitted_attr("failed_encoding_").encodings.failed_cartesian,
+                                doc="Cartesian :class:`Encoding` of the failed set, or None.")
+    coord_encodings_ = property(lambda self: {c: list(v) for c, v in
+                                              self._fitted_attr("coord_encodings_").encodings.successful.items()},
+                                doc="Per encoded coordinate, the encodings of the successful modes.")
+    coord_failed_ = property(lambda self: dict(self._fitted_attr("coord_failed_").encodings.failed),
+                             doc="Per encoded coordinate, the failed set's encoding (or None).")
+
+    @property
+    def encoded_coordinates(self) -> tuple[str, ...]:
+        """Coordinate systems the model encodes: Cartesian always, then the other cost terms."""
+        return self._config.encoded_coordinates
+
+    @property
+    def modes_(self) -> list[tuple[int, ...]]:
+        """Successful-demo indices of every mode (mode 0 is the whole set)."""
+        return [e.members for e in self.fitted().encodings.modes]
+
+    def problem(self, config: TLFSDConfig | None = None) -> Problem:
+        """The fitted state, the settings (``config``: those of one call, else the model's) and the
+        memo as one :class:`~tlfsd_torch.tlfsd.problem.Problem` (what every step of
+        :mod:`tlfsd_torch.tlfsd` takes; rebuilt on each call, so never stale)."""
+        return Problem(self.fitted(), self._config if config is None else config, self._memo)
 
     crossings_ = property(lambda self: self.fitted().crossings if self._keys else None,
                           doc="``(P, n + 1)`` crossing balls (centre, radius beyond the clearance floor; data units) "
@@ -135,7 +174,7 @@ class FittedModule(nn.Module):
 
     def _forget(self) -> None:
         self._view = None
-        self._cache.clear()
+        self._memo.clear()
 
     def _apply(self, fn, recurse=True):
         out = super()._apply(fn, recurse)

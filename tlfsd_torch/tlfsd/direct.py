@@ -1,123 +1,70 @@
 """The reproduction as a differentiable function of ``alpha``, ``smoothness`` and ``failure_strength``.
 
-The discrete choices (the mode, and the divergence-budget fraction of ``eta*`` when no
-``failure_strength`` is given) are made exactly as a plain reproduction makes them, on detached
-values (:func:`~tlfsd_torch.tlfsd.solve.solve` with the overrides); the solution is then
-recomputed with autograd: the bands, ``eta*`` (its differentiable twin,
+Settings given to one reproduction as tensors (:attr:`~tlfsd_torch.config.TLFSDConfig.DIFFERENTIABLE_FIELDS`)
+take this path. The discrete choices (the mode, and the divergence-budget fraction of ``eta*``
+when no ``failure_strength`` is given) are made exactly as a plain reproduction makes them, on
+the detached values: the problem's config already holds them
+(:meth:`~tlfsd_torch.config.TLFSDConfig.for_call`), so its plan is the memo's. The solution is
+then recomputed with autograd: the bands, the penalty weight, ``eta*`` (its differentiable twin,
 :func:`~tlfsd_torch.tlfsd.certificate.critical_eta_smooth`), the factorisation and the banded
 solves. The result is differentiable in the constraint values as well.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
-
 import torch
 from torch import Tensor
 
-from ..config import check_weights
-from ..errors import IndefiniteObjectiveError, InputError
+from ..errors import IndefiniteObjectiveError
+from ..quadratic.constraints import Constraints, ConstraintTreatment
 from ..quadratic.solver import banded_cholesky
+from .budget import failure_weights
 from .certificate import critical_eta_smooth
-from .plan import treatment_of
 from .problem import Problem
-from .solve import Solution, parse, reference_line, solve
-from .terms import build_terms
+from .solve import Solution, reference_line, solve
+from .terms import Terms, build_terms, penalty_reference
 
-__all__ = ["Overrides", "reproduce_direct"]
-
-
-def _detach(v: Any) -> Any:
-    return v.detach() if isinstance(v, Tensor) else v
+__all__ = ["reproduce_direct"]
 
 
-@dataclass(frozen=True)
-class Overrides:
-    """Settings given to one reproduction instead of the model's (tensors may require grad).
-
-    Attributes
-    ----------
-    alpha : Tensor or None
-        ``(len(coordinates),)`` coordinate weights.
-    smoothness : float or Tensor or None
-        ``()``, positive.
-    failure_strength : float or Tensor or None
-        ``()``, in ``[0, 1)``.
-    """
-
-    alpha: Tensor | None = None
-    smoothness: Any = None
-    failure_strength: Any = None
-
-    @classmethod
-    def checked(cls, problem: Problem, alpha: Any = None, smoothness: Any = None,
-                failure_strength: Any = None) -> Overrides:
-        """Validated overrides (``alpha`` as a tensor of the problem's dtype); :class:`InputError` else."""
-        cfg = problem.config
-        if alpha is not None:
-            if not isinstance(alpha, Tensor):
-                alpha = torch.as_tensor(alpha, dtype=problem.dtype, device=problem.device)
-            if alpha.ndim != 1:
-                raise InputError(f"alpha must be a 1-D tensor of {len(cfg.coordinates)} weights, got shape "
-                                 f"{tuple(alpha.shape)}")
-            check_weights(alpha, cfg.coordinates)
-        if smoothness is not None and not float(_detach(smoothness)) > 0:
-            raise InputError(f"smoothness must be positive, got {float(_detach(smoothness))}")
-        if failure_strength is not None and not 0.0 <= float(_detach(failure_strength)) < 1.0:
-            raise InputError(f"failure_strength must be in [0, 1), got {float(_detach(failure_strength))}")
-        return cls(alpha, smoothness, failure_strength)
-
-    @property
-    def given(self) -> bool:
-        return any(v is not None for v in (self.alpha, self.smoothness, self.failure_strength))
-
-    def detached(self) -> dict[str, Any]:
-        """The given overrides, detached, as keywords of :func:`~tlfsd_torch.tlfsd.plan.build_plan`."""
-        items = (("alpha", self.alpha), ("smoothness", self.smoothness), ("failure_strength", self.failure_strength))
-        return {k: _detach(v) for k, v in items if v is not None}
-
-
-def _failure_weight(problem: Problem, sol: Solution, eta_c: Tensor, ov: Overrides) -> Tensor:
-    """``(R,)`` the differentiable failure weight: the chosen fraction of the differentiable ``eta*``."""
-    cfg = problem.config
-    eta_c0 = sol.eta_critical
+def _fraction(problem: Problem, chosen: Solution, tensors: dict[str, Tensor]) -> Tensor:
+    """``(R,)`` the fraction of ``eta*`` the chosen solution uses: the given tensor, else the
+    plain reproduction's (its budget's choice, or the configured strength)."""
+    eta_c0 = chosen.eta_critical
     R = eta_c0.shape[0]
-    if cfg.strict:
-        return torch.full((R,), float(cfg.eta_limit), dtype=problem.dtype, device=problem.device)
+    if "failure_strength" in tensors:
+        return torch.as_tensor(tensors["failure_strength"], dtype=problem.dtype, device=problem.device).expand(R)
     finite = torch.isfinite(eta_c0)
-    if ov.failure_strength is not None:
-        frac = torch.as_tensor(ov.failure_strength, dtype=problem.dtype, device=problem.device).expand(R)
-    else:
-        frac = torch.where(finite & (eta_c0 > 0), sol.eta / eta_c0, torch.zeros_like(eta_c0))
-    eta = torch.where(finite, frac * torch.where(finite, eta_c, torch.zeros_like(eta_c)), torch.zeros_like(eta_c))
-    if cfg.eta_limit is not None:
-        eta = eta.clamp(max=float(cfg.eta_limit))
-    return eta
+    return torch.where(finite & (eta_c0 > 0), chosen.eta / eta_c0, torch.zeros_like(eta_c0))
 
 
-def reproduce_direct(problem: Problem, constraints: Any, ov: Overrides) -> Solution:
-    """The reproduction with overrides, differentiable in them (module docstring).
+def _treatment(problem: Problem, terms: Terms) -> ConstraintTreatment:
+    """The constraint treatment with a penalty weight that follows the (differentiable) bands."""
+    if problem.config.constraint_mode == "exact":
+        return ConstraintTreatment("exact")
+    return ConstraintTreatment("penalty", problem.config.penalty * penalty_reference(problem, terms))
+
+
+def reproduce_direct(problem: Problem, cons: Constraints, tensors: dict[str, Tensor]) -> Solution:
+    """The reproduction with the per-call settings ``tensors``, differentiable in them (module docstring).
 
     Returns a :class:`~tlfsd_torch.tlfsd.solve.Solution` whose ``X (R, T, n)``, ``eta (R,)`` and
     ``eta_critical (R,)`` carry the autograd graph (its ``plan`` is the detached one that chose).
     """
     with torch.no_grad():
-        chosen = solve(problem, constraints, ov.detached())
-    # parsed again outside no_grad: the values keep their graph
-    cons = parse(problem, constraints)
+        chosen = solve(problem, cons)
     R = cons.value.shape[0]
     ref_line = reference_line(cons, problem.state.t) if not problem.modes else None
     pidx = chosen.candidate
-    terms = build_terms(problem, ref_line, alpha=ov.alpha, smoothness=ov.smoothness)
+    terms = build_terms(problem, ref_line, alpha=tensors.get("alpha"), smoothness=tensors.get("smoothness"))
+    treatment = _treatment(problem, terms)
     A, a, F, f = terms.A[pidx], terms.a[pidx], terms.F[pidx], terms.f[pidx]
-    treatment = treatment_of(problem)
     eta_c0 = chosen.eta_critical
     if problem.config.strict:
         eta_c = eta_c0
     else:
         eta_c = torch.where(torch.isfinite(eta_c0), critical_eta_smooth(A, F, cons, treatment, eta_c0), eta_c0)
-    eta = _failure_weight(problem, chosen, eta_c, ov)
+    eta = failure_weights(eta_c, _fraction(problem, chosen, tensors), problem.config)
     H = A - eta[:, None, None, None, None] * F
     h = a - eta[:, None, None] * f
     band = treatment.matrix(H, cons)

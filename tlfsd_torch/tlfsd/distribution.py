@@ -22,12 +22,11 @@ clearance is not active (always with ``failure="weight"``).
 
 from __future__ import annotations
 
-from typing import Any
-
 import torch
 from torch import Tensor
 
 from ..errors import InputError
+from ..quadratic.constraints import Constraints
 from ..quadratic.solver import band_to_dense
 from .plan import treatment_of
 from .problem import Problem
@@ -36,20 +35,20 @@ from .solve import Solution, solve
 __all__ = ["solved", "sample", "trajectory_distribution"]
 
 
-def solved(problem: Problem, constraints: Any) -> Solution:
+def solved(problem: Problem, cons: Constraints) -> Solution:
     """The solution whose distribution is drawn from; raises where it is not finite."""
-    sol = solve(problem, constraints)
+    sol = solve(problem, cons)
     if not torch.isfinite(sol.X).all():
         raise FloatingPointError("non-finite reproduction; please report this with your data")
     return sol
 
 
-def sample(problem: Problem, constraints: Any, n_samples: int, generator: torch.Generator | None
+def sample(problem: Problem, cons: Constraints, n_samples: int, generator: torch.Generator | None
            ) -> tuple[Tensor, Solution]:
     """``n_samples`` draws per problem, ``(R, n_samples, T, n)``, and the solution (module docstring)."""
     if not isinstance(n_samples, int) or n_samples < 1:
         raise InputError(f"n_samples must be a positive int, got {n_samples!r}")
-    sol = solved(problem, constraints)
+    sol = solved(problem, cons)
     R, T, n = sol.X.shape
     fac = sol.plan.factor.select(sol.flat)
     z = torch.randn(R, T, n, n_samples, generator=generator, dtype=problem.dtype, device=problem.device)
@@ -63,12 +62,12 @@ def sample(problem: Problem, constraints: Any, n_samples: int, generator: torch.
     return X, sol
 
 
-def trajectory_distribution(problem: Problem, constraints: Any) -> tuple[Tensor, Tensor, Solution]:
+def trajectory_distribution(problem: Problem, cons: Constraints) -> tuple[Tensor, Tensor, Solution]:
     """Mean ``(R, T, n)``, dense covariance ``(R, T n, T n)`` (point-major; zero rows and columns at
     pinned points of ``"exact"`` constraints) and the solution (module docstring)."""
-    sol = solved(problem, constraints)
+    sol = solved(problem, cons)
     R, T, n = sol.X.shape
-    plan, cons = sol.plan, sol.cons
+    plan = sol.plan
     C, G = plan.etas.shape
     H = plan.H.reshape(C * G, *plan.H.shape[2:])[sol.flat]
     Q = band_to_dense(treatment_of(problem).matrix(H, cons))

@@ -1,15 +1,16 @@
 """A fitted state under one configuration: what every step of a reproduction reads.
 
-:class:`Problem` is rebuilt by the model whenever its settings or its fitted state change (it is
-cheap: three references), so a step can never read a stale setting; the plans it builds are
-cached in the model's :class:`~tlfsd_torch.tlfsd.plan.PlanCache`, keyed by state, config and
-constraint indices.
+:class:`Problem` is rebuilt by the model for every call (it is cheap: three references), under
+the model's settings or a per-call change of them, so a step can never read a stale setting.
+What it derives and keeps (plans, rows, weights) goes to the model's one
+:class:`~tlfsd_torch.tlfsd.memo.Memo` through :meth:`Problem.cached`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 import torch
 
@@ -17,28 +18,34 @@ from ..config import TLFSDConfig
 from ..quadratic.coordinates import coordinate_stencil
 from ..quadratic.objective import Stencil
 from .encoding import Encoding
+from .memo import Memo
 from .state import FittedState
-
-if TYPE_CHECKING:
-    from .plan import PlanCache
 
 __all__ = ["Problem"]
 
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """The fitted state, the settings and the plan cache of one model.
+    """The fitted state, the settings and the memo of one model.
 
     Attributes
     ----------
     state : FittedState
     config : TLFSDConfig
-    cache : PlanCache
+    memo : Memo
     """
 
     state: FittedState
     config: TLFSDConfig
-    cache: PlanCache
+    memo: Memo
+
+    def cached(self, key: Hashable, build: Callable[[], Any], *, per_config: bool = True) -> Any:
+        """``build()``, kept in the memo under this state and (``per_config``) these settings.
+
+        ``per_config=False``: a value that depends on the fitted state alone (it is kept across
+        changes of the settings).
+        """
+        return self.memo.get(self.state, self.config if per_config else None, key, build)
 
     @property
     def T(self) -> int:

@@ -1,6 +1,9 @@
-"""One reproduction: parse the constraints, take (or build) the plan, choose mode and weight, solve.
+"""One reproduction: take (or build) the plan, choose mode and weight, solve.
 
-1. the plan of the constraint indices (:mod:`~tlfsd_torch.tlfsd.plan`, cached);
+The constraints arrive parsed (:func:`parse`, once, at the facade), as
+:class:`~tlfsd_torch.quadratic.constraints.Constraints`.
+
+1. the plan of the constraint indices (:mod:`~tlfsd_torch.tlfsd.plan`, kept in the memo);
 2. the mode: each candidate's success-only solution (``eta = 0``), farthest from the hazard
    (:func:`~tlfsd_torch.tlfsd.modes.select_mode`);
 3. the failure weight within that mode: the divergence budget over the eta grid
@@ -82,28 +85,25 @@ def parse(problem: Problem, constraints: Any) -> Constraints:
     return parse_constraints(constraints, problem.T, problem.n, dtype=problem.dtype, device=problem.device)
 
 
-def plan_for(problem: Problem, cons: Constraints, overrides: dict | None = None) -> tuple[Plan, Tensor | None]:
+def plan_for(problem: Problem, cons: Constraints) -> tuple[Plan, Tensor | None]:
     """The plan of ``cons`` and the reference lines (failed-only models, else ``None``).
 
-    Plans under the config's own settings are cached; ``overrides`` (detached ``alpha``,
-    ``smoothness``, ``failure_strength``) and failed-only plans (which depend on the values) are not.
+    Plans are kept in the memo under the problem's settings; failed-only plans (which depend on
+    the values through the reference lines) are built for every call.
     """
-    ref_line = None
-    if not problem.modes:
-        if cons.index.numel() == 0:
-            raise ConstraintError("a model fitted on failed demos only needs at least one constraint, "
-                                  "e.g. {0: start, -1: goal}")
-        ref_line = reference_line(cons, problem.state.t)
-    if ref_line is None and not overrides:
-        return problem.cache.get(problem.state, problem.config, cons.key, lambda: build_plan(problem, cons)), None
-    return build_plan(problem, cons, ref_line, **(overrides or {})), ref_line
+    if problem.modes:
+        return problem.cached(cons.key, lambda: build_plan(problem, cons)), None
+    if cons.index.numel() == 0:
+        raise ConstraintError("a model fitted on failed demos only needs at least one constraint, "
+                              "e.g. {0: start, -1: goal}")
+    ref_line = reference_line(cons, problem.state.t)
+    return build_plan(problem, cons, ref_line), ref_line
 
 
-def solve(problem: Problem, constraints: Any, overrides: dict | None = None) -> Solution:
-    """Reproduce under ``constraints`` (module docstring): a :class:`Solution` of ``R`` problems."""
-    cons = parse(problem, constraints)
+def solve(problem: Problem, cons: Constraints) -> Solution:
+    """Reproduce under ``cons`` (module docstring): a :class:`Solution` of ``R`` problems."""
     R = cons.value.shape[0]
-    plan, ref_line = plan_for(problem, cons, overrides)
+    plan, ref_line = plan_for(problem, cons)
     ar = torch.arange(R, device=problem.device)
     zeros = torch.zeros(R, dtype=torch.long, device=problem.device)
     if ref_line is not None:
@@ -115,12 +115,12 @@ def solve(problem: Problem, constraints: Any, overrides: dict | None = None) -> 
         mode, grid, cand = zeros, zeros, ar
     else:
         cv = cons.value.reshape(R, -1)  # (R, k n)
-        # the demos the mode test compares with: computed once per fitted state (a bounded cover)
-        cover = problem.cache.get(problem.state, problem.config, "demo_cover",
-                                  lambda: demo_cover(problem.state.successful))
+        # the demos the mode test compares with: a bounded cover, once per fitted state
+        cover = problem.cached("demo_cover", lambda: demo_cover(problem.state.successful), per_config=False)
         mode = select_mode(plan.basis0[:, 0], plan.basisK[:, 0], cv, problem.state.hazard,
                            problem.state.encodings.mode_size, cover)
-        grid = budget_choice(plan, mode, cv, problem.config, problem.state.tube2)
+        grid = budget_choice(plan.metric, plan.etas.shape[1], mode, cv, problem.config, problem.state.tube2,
+                             problem.T)
         X = affine(plan.basis0, plan.basisK, mode, grid, cv)
         cand = mode
     return Solution(cons, plan, X, mode, grid, cand, plan.etas[cand, grid], plan.eta_critical[cand])

@@ -36,9 +36,8 @@ factorisations (``log Z`` is a Gaussian log-determinant). A given ``alpha`` is u
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -46,9 +45,7 @@ from torch import Tensor
 from ..config import TLFSDConfig
 from ..quadratic.objective import elastic_band, quadratic_band, quadratic_value, stencil_apply
 from ..quadratic.solver import banded_cholesky
-
-if TYPE_CHECKING:
-    from .problem import Problem
+from .problem import Problem
 
 __all__ = ["Terms", "coordinate_weight", "weight_sum", "elastic_weight", "failed_weight", "failed_weights",
            "build_terms", "penalty_reference", "default_alpha", "weights_in_force", "alpha_likelihood",
@@ -81,11 +78,6 @@ class Terms:
     f: Tensor
     lams: tuple[float, ...]
     w: Tensor
-
-
-# the default weights of every fitted state, per coordinate tuple (they depend on the encodings
-# only, so they survive changes of solve-time settings; weak keys: dropped with the state)
-_DEFAULTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _likelihood_pieces(problem: Problem) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -192,12 +184,14 @@ def default_alpha(problem: Problem) -> tuple[float, ...]:
     equal = (1.0 / len(coords),) * len(coords)
     if len(coords) == 1 or "cartesian" not in coords:
         return equal
-    cache = _DEFAULTS.setdefault(problem.state, {})
-    if coords not in cache:
+
+    def fit() -> tuple[float, ...]:
         a = ml_temperatures(problem)
         ok = bool(torch.isfinite(a).all()) and float(a.sum()) > 0
-        cache[coords] = tuple(float(x) for x in a / a.sum()) if ok else equal
-    return cache[coords]
+        return tuple(float(x) for x in a / a.sum()) if ok else equal
+
+    # they depend on the encodings only: kept across changes of the solve-time settings
+    return problem.cached(("default_alpha", coords), fit, per_config=False)
 
 
 def weights_in_force(problem: Problem, alpha: Any = None) -> Any:
@@ -319,15 +313,15 @@ def build_terms(problem: Problem, ref_line: Tensor | None = None, *, alpha: Any 
     return Terms(A, a, F, f, lam_f, w)
 
 
-def penalty_reference(problem: Problem, terms: Terms | None = None) -> float:
-    """The largest eigenvalue of a diagonal block of the model's own successful + elastic Hessian.
+def penalty_reference(problem: Problem, terms: Terms | None = None) -> Tensor:
+    """The largest eigenvalue of a diagonal block of the model's own successful + elastic Hessian, ``()``.
 
     The penalty weight is ``penalty`` times this (relative to the stiffest block, so that it does
-    not depend on units). ``terms``: bands built with the config's own ``alpha`` and
-    ``smoothness`` (reused instead of building them again).
+    not depend on units). ``terms``: bands built under the problem's settings (reused instead of
+    building them again; bands that carry a graph give a reference that carries it too).
     """
     if terms is None:
         ref = None if problem.modes else torch.zeros(1, problem.T, problem.n, dtype=problem.dtype,
                                                      device=problem.device)
         terms = build_terms(problem, ref)
-    return float(torch.linalg.eigvalsh(terms.A[0, :, 0].detach()).amax())
+    return torch.linalg.eigvalsh(terms.A[0, :, 0]).amax()
