@@ -56,7 +56,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .errors import DimensionMismatchError, InputError, NoDemonstrationsError, NonFiniteInputError, TooFewPointsError
+from ..errors import DimensionMismatchError, InputError, NoDemonstrationsError, NonFiniteInputError, TooFewPointsError
 
 __all__ = [
     "DatasetError",
@@ -938,7 +938,7 @@ def fit_from_dataset(
     TLFSD or (TLFSD, LabelledEpisodes)
         The fitted model (its reproductions are in the dataset's units and selected columns).
     """
-    from .model import TLFSD
+    from ..model import TLFSD
 
     model = TLFSD(**tlfsd_kwargs)
     eps = load_labelled_episodes(root, repo_id, feature=feature, columns=columns, label=label, episodes=episodes,
