@@ -37,7 +37,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_ROOT = Path("/tmp/tlfsd_lerobot_matrix")
 DEFAULT_MATRIX = ("0.4.4:3.11", "0.6.*:3.12", "0.7.1:3.12")
-DEFAULT_TESTS = ("tests/test_datasets.py", "tests/test_cli.py", "tests/test_lerobot_policy.py",
+DEFAULT_TESTS = ("tests/datasets/test_datasets.py", "tests/test_cli.py", "tests/policies/test_lerobot_policy.py",
                  "tests/test_lerobot_cli.py")
 EXTRAS = "lerobot,kinematics,gym,dev"
 PLUGINS = ("plugins/lerobot_env_tlfsd", "plugins/lerobot_policy_tlfsd")

@@ -41,7 +41,7 @@ from tlfsd_torch.datasets import (  # noqa: E402
 )
 from tlfsd_torch.errors import InputError, NonFiniteInputError  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SHIPPED = REPO / "data"
 
 
