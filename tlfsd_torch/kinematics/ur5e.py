@@ -25,202 +25,23 @@ least-squares steps on the pytorch-kinematics Jacobian before they are declared 
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 from collections.abc import Callable
-from dataclasses import dataclass
-from enum import IntEnum
-from importlib import resources
 from typing import Any, Literal
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from ..errors import DimensionMismatchError, InputError, NonFiniteInputError
-from .exceptions import DiscontinuityError, IKError, JointLimitError, UnreachableError
+from .branches import continue_branches, ik_status, planar_3r, shoulder_and_wrist
+from .description import HOME, JOINT_NAMES, build_chain, urdf_text
+from .exceptions import JointLimitError
+from .result import IKResult, IKStatus, ik_failure
+from .transforms import TWO_PI, inv_h, rotation_angle, tool_down, wrap
 
-__all__ = [
-    "UR5e",
-    "IKResult",
-    "IKStatus",
-    "UR5E_DH",
-    "JOINT_NAMES",
-    "HOME",
-    "urdf_text",
-    "tool_down",
-    "dh_transform",
-    "rotation_angle",
-]
+__all__ = ["UR5e"]
 
-# Universal Robots' published standard DH parameters of the UR5e (metres, radians); theta offsets 0.
-UR5E_DH = {
-    "d": (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996),
-    "a": (0.0, -0.425, -0.3922, 0.0, 0.0, 0.0),
-    "alpha": (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0),
-}
-JOINT_NAMES = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
-)
-# A common UR "home" pose (tool pointing down, elbow up); the default IK seed picks the branch nearest to it.
-HOME = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
+
 _BASE_FRAMES = ("base_link", "base")
-_TWO_PI = 2.0 * math.pi
-
-
-class IKStatus(IntEnum):
-    """Per-point outcome of :meth:`UR5e.trajectory_ik`."""
-
-    OK = 0
-    UNREACHABLE = 1  # no joint configuration reaches the pose
-    JOINT_LIMIT = 2  # the continuous solution leaves the joint limits
-    DISCONTINUOUS = 3  # the step from the previous valid point exceeds max_joint_step
-    NOT_CONVERGED = 4  # a solution exists on paper but misses the tolerance (at a singularity)
-
-
-@dataclass
-class IKResult:
-    """Outcome of :meth:`UR5e.trajectory_ik`. Leading shape ``(...)`` is ``()`` or ``(B,)``.
-
-    Attributes
-    ----------
-    joints : Tensor (..., T, 6)
-        Joint angles (rad), continuous along each trajectory (no 2 pi jumps). Rows of points whose
-        ``status`` is not OK are NaN, so a failed point cannot be executed by mistake.
-    position_error : Tensor (..., T)
-        ``|p_fk - p_target|`` (m), measured with pytorch-kinematics' FK of the solution before the
-        NaN masking; NaN where no solution exists.
-    orientation_error : Tensor (..., T)
-        Angle of ``R_fk^T R_target`` (rad); NaN where no solution exists.
-    status : Tensor (..., T) int64
-        :class:`IKStatus` codes.
-    reachable : Tensor (..., T) bool
-        A joint configuration reaching the pose exists (limits and continuity aside).
-    within_limits : Tensor (..., T) bool
-        The chosen solution is inside the joint limits.
-    max_step : Tensor (...)
-        Largest absolute joint change (rad) between consecutive OK points.
-    seed : Tensor (..., 6)
-        The configuration the first point was matched to.
-    """
-
-    joints: Tensor
-    position_error: Tensor
-    orientation_error: Tensor
-    status: Tensor
-    reachable: Tensor
-    within_limits: Tensor
-    max_step: Tensor
-    seed: Tensor
-
-    @property
-    def ok(self) -> Tensor:
-        """``(..., T)`` bool: the point's joints are valid (reached, within limits, continuous)."""
-        return self.status == IKStatus.OK
-
-    @property
-    def success(self) -> bool:
-        """Every point of every trajectory is OK."""
-        return bool(self.ok.all())
-
-
-def urdf_text() -> str:
-    """The UR5e URDF shipped with the package (``tlfsd_torch/kinematics/ur5e.urdf``), as a string."""
-    return resources.files("tlfsd_torch.kinematics").joinpath("ur5e.urdf").read_text(encoding="utf-8")
-
-
-def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
-    """URDF ``rpy`` -> rotation ``Rz(yaw) Ry(pitch) Rx(roll)``, in float64."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-def _urdf_joint_origins(text: str) -> dict[str, np.ndarray]:
-    """Joint name -> its ``<origin>`` as a float64 4x4 matrix, parsed from the URDF ourselves.
-
-    pytorch-kinematics 0.10 builds joint origins in float32 (``cos(pi/2)`` = -4.4e-8, i.e. ~6e-8 m
-    of error at the tool); we rebuild them in float64 from the same text.
-    """
-    out = {}
-    for j in ET.fromstring(text).iter("joint"):
-        o = j.find("origin")
-        xyz = np.array([float(v) for v in (o.get("xyz", "0 0 0") if o is not None else "0 0 0").split()])
-        rpy = np.array([float(v) for v in (o.get("rpy", "0 0 0") if o is not None else "0 0 0").split()])
-        m = np.eye(4)
-        m[:3, :3] = _rpy_matrix(rpy)
-        m[:3, 3] = xyz
-        out[j.get("name")] = m
-    return out
-
-
-def dh_transform(theta: Tensor, d: float, a: float, alpha: float) -> Tensor:
-    """Standard DH step ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``.
-
-    Parameters
-    ----------
-    theta : Tensor (...)
-        Joint angle (rad).
-    d, a : float
-        Offsets (m). alpha : float, twist (rad).
-
-    Returns
-    -------
-    Tensor (..., 4, 4)
-    """
-    ct, st = torch.cos(theta), torch.sin(theta)
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    z, o = torch.zeros_like(theta), torch.ones_like(theta)
-    rows = [
-        [ct, -st * ca, st * sa, a * ct],
-        [st, ct * ca, -ct * sa, a * st],
-        [z, z + sa, z + ca, z + d],
-        [z, z, z, o],
-    ]
-    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
-
-
-def _inv_h(T: Tensor) -> Tensor:
-    """Inverse of homogeneous transforms ``(..., 4, 4)`` (rigid: ``[R^T, -R^T p]``)."""
-    Rt = T[..., :3, :3].transpose(-1, -2)
-    out = torch.zeros_like(T)
-    out[..., :3, :3] = Rt
-    out[..., :3, 3] = -(Rt @ T[..., :3, 3:4]).squeeze(-1)
-    out[..., 3, 3] = 1.0
-    return out
-
-
-def _wrap(x: Tensor) -> Tensor:
-    """Angles to ``[-pi, pi)``."""
-    return torch.remainder(x + math.pi, _TWO_PI) - math.pi
-
-
-def rotation_angle(R: Tensor) -> Tensor:
-    """Angle (rad) of rotation matrices ``(..., 3, 3)``, accurate near 0 (atan2, not acos)."""
-    s = 0.5 * torch.stack(
-        [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], dim=-1
-    ).norm(dim=-1)
-    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
-    return torch.atan2(s, c)
-
-
-def tool_down(yaw: float = 0.0, *, dtype: torch.dtype = torch.float64, device: Any = None) -> Tensor:
-    """Tool orientation pointing straight down: tool z = -base z, tool x = ``Rz(yaw)`` base x.
-
-    Returns
-    -------
-    Tensor (3, 3)
-        ``Rz(yaw) diag(1, -1, -1)``, the default orientation of :meth:`UR5e.trajectory_ik`.
-    """
-    c, s = math.cos(yaw), math.sin(yaw)
-    return torch.tensor([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]], dtype=dtype, device=device)
 
 
 class UR5e:
@@ -266,7 +87,7 @@ class UR5e:
         self.dtype = dtype
         self.base_frame = base_frame
         self.urdf = urdf_text()
-        self.chain = self._build_chain()
+        self.chain = build_chain(self.urdf, base_frame, dtype, self.device)
         lo, hi = self.chain.get_joint_limits()
         _, vhi = self.chain.get_joint_velocity_limits()
         self.velocity_limits = torch.tensor(vhi, dtype=dtype, device=self.device)
@@ -281,48 +102,6 @@ class UR5e:
         self._to_dh = torch.eye(4, dtype=dtype, device=self.device)
         if base_frame == "base_link":
             self._to_dh[0, 0] = self._to_dh[1, 1] = -1.0
-
-    # ------------------------------------------------------------------ construction
-    def _build_chain(self):
-        try:
-            import pytorch_kinematics as pk
-            import pytorch_kinematics.transforms as tf
-        except ImportError as e:  # optional dependency
-            raise ImportError(
-                "tlfsd_torch.kinematics needs pytorch-kinematics: pip install 'tlfsd_torch[kinematics]'"
-            ) from e
-        chain32 = pk.build_serial_chain_from_urdf(self.urdf, "tool0", self.base_frame)
-        origins = _urdf_joint_origins(self.urdf)
-        # Replace the float32 offsets that pytorch-kinematics parsed by float64 ones from our own parse,
-        # then let SerialChain recompute its precomputed tables from the patched frames.
-        for name in chain32.get_frame_names(exclude_fixed=False):
-            fr = chain32.find_frame(name)
-            fr.link.offset = None  # our links carry no origin
-            if fr.joint.name in origins and name != self.base_frame:
-                m = torch.tensor(origins[fr.joint.name], dtype=torch.float64)
-                fr.joint.offset = tf.Transform3d(matrix=m.unsqueeze(0))
-            else:
-                fr.joint.offset = None
-            fr.joint.axis = fr.joint.axis.to(torch.float64)
-        chain = pk.SerialChain(chain32, "tool0", dtype=torch.float64)
-        chain = chain.to(dtype=self.dtype, device=self.device)
-        names = tuple(chain.get_joint_parameter_names())
-        if names != JOINT_NAMES:
-            raise RuntimeError(f"unexpected joint order {names} in the UR5e chain")
-        # Guard against a pytorch-kinematics version that ignores the patched offsets: compare its FK
-        # with the plain product of our float64 origins at a fixed configuration.
-        q = torch.tensor([0.3, -1.1, 1.4, -0.7, 0.9, 2.1], dtype=torch.float64)
-        T = np.eye(4)
-        for jname, qi in zip(JOINT_NAMES, q.tolist(), strict=True):
-            T = T @ origins[jname] @ _rz4(qi)
-        T = T @ origins["wrist_3-tool0_fixed_joint"]
-        if self.base_frame == "base_link":
-            T = origins["base_link-base_fixed_joint"] @ T
-        got = chain.forward_kinematics(q.to(self.device, self.dtype).unsqueeze(0)).get_matrix()[0].cpu().double()
-        tol = 1e-12 if self.dtype == torch.float64 else 1e-5
-        if not np.allclose(got.numpy(), T, atol=tol, rtol=0):
-            raise RuntimeError("pytorch-kinematics FK disagrees with the URDF's float64 offsets; unsupported version?")
-        return chain
 
     def _tool_matrix(self, tool_offset: Any) -> Tensor | None:
         if tool_offset is None:
@@ -463,9 +242,9 @@ class UR5e:
         # tool0 pose in DH frame 0
         T0 = self._to_dh @ T
         if self.tool is not None:
-            T0 = T0 @ _inv_h(self.tool)
-        q1, q5, q6, shoulder_ok = _shoulder_and_wrist(T0, ref6)
-        q2, q3, q4, elbow_ok = _planar_3r(T0, q1, q5, q6)
+            T0 = T0 @ inv_h(self.tool)
+        q1, q5, q6, shoulder_ok = shoulder_and_wrist(T0, ref6)
+        q2, q3, q4, elbow_ok = planar_3r(T0, q1, q5, q6)
         shape = q3.shape
         q = torch.stack(
             [
@@ -479,7 +258,7 @@ class UR5e:
             dim=-1,
         )
         valid = (shoulder_ok.view(N, 1, 1, 1) & elbow_ok.unsqueeze(-1)).expand(shape)
-        return _wrap(q).reshape(*lead, 8, 6), valid.reshape(*lead, 8)
+        return wrap(q).reshape(*lead, 8, 6), valid.reshape(*lead, 8)
 
     # ------------------------------------------------------------------ trajectory IK
     def _orientations(self, orientation: Any, lead: torch.Size) -> Tensor:
@@ -508,7 +287,7 @@ class UR5e:
             # Default: at the first point, the branch most like HOME in joints 2-6 (elbow up, wrist
             # down), whatever way the base has to turn to face the target (q1 in [-pi, pi)).
             home = torch.tensor(HOME, dtype=self.dtype, device=self.device)
-            d = _wrap(sols0 - home)  # (B, 8, 6)
+            d = wrap(sols0 - home)  # (B, 8, 6)
             cost = torch.where(valid0, (d[..., 1:] ** 2).sum(-1), torch.inf)
             k = cost.argmin(-1)
             s = home + d[torch.arange(B, device=self.device), k]
@@ -582,7 +361,7 @@ class UR5e:
         sols, valid = self.ik_solutions(poses, q6_ref=q6_ref)  # (B, T, 8, 6), (B, T, 8)
         reachable = valid.any(-1)
         seed_t = self._seed(seed, B, sols[:, 0], valid[:, 0])
-        joints, step = _continue_branches(sols, valid, reachable, seed_t)
+        joints, step = continue_branches(sols, valid, reachable, seed_t)
         if seed is None:
             shift = self._centring_shift(joints, reachable)
             joints = joints + shift.unsqueeze(1)
@@ -590,7 +369,7 @@ class UR5e:
         within = ((joints >= self.lower - 1e-12) & (joints <= self.upper + 1e-12)).all(-1)
         pos_err, rot_err, joints = self.verify_solutions(joints, poses, reachable, position_tol=position_tol,
                                                          orientation_tol=orientation_tol)
-        status = _ik_status(reachable, within, pos_err, rot_err, step, max_joint_step, position_tol, orientation_tol)
+        status = ik_status(reachable, within, pos_err, rot_err, step, max_joint_step, position_tol, orientation_tol)
         okm = status == IKStatus.OK
         pos_err = torch.where(reachable, pos_err, torch.nan)
         rot_err = torch.where(reachable, rot_err, torch.nan)
@@ -601,7 +380,8 @@ class UR5e:
         if single:
             res = IKResult(*(getattr(res, f).squeeze(0) for f in res.__dataclass_fields__))
         if on_failure == "raise" and not res.success:
-            raise self._failure(res, P, raw, max_joint_step, position_tol, orientation_tol)
+            raise ik_failure(res, P, raw, self.lower, self.upper, max_joint_step, position_tol,
+                             orientation_tol)
         return res
 
     def _positions(self, positions: Any, max_joint_step: float | None, position_tol: float,
@@ -640,7 +420,7 @@ class UR5e:
         hi = torch.where(r3, joints, -big).amax(1)
         lo = torch.where(r3, joints, big).amin(1)
         mid = torch.where(torch.isfinite(hi) & torch.isfinite(lo), 0.5 * (hi + lo), 0.0)
-        return _TWO_PI * torch.round((0.5 * (self.lower + self.upper) - mid) / _TWO_PI)  # (B, 6)
+        return TWO_PI * torch.round((0.5 * (self.lower + self.upper) - mid) / TWO_PI)  # (B, 6)
 
     def verify_solutions(
         self,
@@ -716,157 +496,3 @@ class UR5e:
             qb = joints[b][okm[b]]
             out.append(qb.diff(dim=0).abs().amax() if qb.shape[0] > 1 else qb.new_zeros(()))
         return torch.stack(out) if out else joints.new_zeros(0)
-
-    def _failure(self, res: IKResult, P: Tensor, raw: Tensor, max_joint_step, position_tol, orientation_tol) -> IKError:
-        st = res.status.reshape(-1, res.status.shape[-1]) if res.status.ndim > 1 else res.status.unsqueeze(0)
-        counts = {s.name: int((st == s).sum()) for s in IKStatus if s != IKStatus.OK and bool((st == s).any())}
-        shoulder = torch.tensor([0.0, 0.0, UR5E_DH["d"][0]], dtype=self.dtype, device=self.device)
-        for code, cls, what in (
-            (
-                IKStatus.UNREACHABLE,
-                UnreachableError,
-                "no joint configuration reaches the pose (out of reach or on the base axis)",
-            ),
-            (
-                IKStatus.NOT_CONVERGED,
-                UnreachableError,
-                f"not reached within {position_tol:g} m / {orientation_tol:g} rad (at a singularity)",
-            ),
-            (IKStatus.JOINT_LIMIT, JointLimitError, "the continuous solution leaves the joint limits"),
-            (
-                IKStatus.DISCONTINUOUS,
-                DiscontinuityError,
-                f"a joint would move more than max_joint_step={max_joint_step} "
-                "rad from the previous point (singularity or coarse path)",
-            ),
-        ):
-            idx = (st == code).nonzero()
-            if idx.shape[0]:
-                b, t = idx[0].tolist()
-                pt = P[b, t]
-                where = f"trajectory {b}, point {t}" if st.shape[0] > 1 or res.status.ndim > 1 else f"point {t}"
-                dist = float((pt - shoulder).norm())
-                if code == IKStatus.JOINT_LIMIT:
-                    qv = raw[b, t]
-                    j = int(((qv - self.upper).clamp_min(0) + (self.lower - qv).clamp_min(0)).argmax())
-                    what += (
-                        f": {JOINT_NAMES[j]} = {float(qv[j]):.3f} rad, limits [{float(self.lower[j]):.3f}, "
-                        f"{float(self.upper[j]):.3f}]"
-                    )
-                return cls(
-                    f"trajectory IK failed at {sum(counts.values())} point(s) {counts}; first: {where} at "
-                    f"{[round(v, 4) for v in pt.tolist()]} m ({dist:.3f} m from the shoulder; the UR5e reaches about "
-                    f"0.85 m): {what}. Pass on_failure='report' to get the per-point status instead.",
-                    result=res,
-                )
-        return IKError("trajectory IK failed", result=res)  # pragma: no cover - every non-OK code is handled
-
-
-def _rz4(q: float) -> np.ndarray:
-    m = np.eye(4)
-    c, s = math.cos(q), math.sin(q)
-    m[:2, :2] = [[c, -s], [s, c]]
-    return m
-
-
-# Closed-form IK in two steps (UR5e: three parallel axes 2-4, the wrist offset d4 along z1).
-
-
-def _shoulder_and_wrist(T0: Tensor, ref6: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Joints 1, 5 and 6 of ``tool0`` poses ``T0`` ``(N, 4, 4)`` in DH frame 0.
-
-    Returns ``q1`` ``(N, 2)`` (shoulder branches), ``q5`` and ``q6`` ``(N, 2, 2)`` (shoulder x wrist
-    branches; ``q6 = ref6`` where the wrist is singular) and ``shoulder_ok`` ``(N,)``.
-    """
-    N = T0.shape[0]
-    d4, d6 = UR5E_DH["d"][3], UR5E_DH["d"][5]
-    x6, y6, z6, p = T0[:, :3, 0], T0[:, :3, 1], T0[:, :3, 2], T0[:, :3, 3]
-    # q1: the wrist centre p5 = p - d6 z6 must lie at distance d4 from the plane of joints 2-4,
-    # whose normal is z1 = (sin q1, -cos q1, 0): r sin(q1 - phi) = d4 -> two shoulder branches.
-    p5 = p - d6 * z6
-    r = torch.hypot(p5[:, 0], p5[:, 1])
-    shoulder_ok = r >= d4
-    s = torch.asin((d4 / r.clamp_min(1e-300)).clamp(max=1.0))
-    phi = torch.atan2(p5[:, 1], p5[:, 0])
-    q1 = torch.stack([phi + s, phi + math.pi - s], dim=-1)  # (N, 2)
-    s1, c1 = torch.sin(q1), torch.cos(q1)
-
-    def dot_z1(v: Tensor) -> Tensor:  # (N, 3) -> (N, 2): v . z1 for both shoulder branches
-        return v[:, 0:1] * s1 - v[:, 1:2] * c1
-
-    # q5: z6 . z1 = cos q5 -> two wrist branches
-    c5 = dot_z1(z6).clamp(-1.0, 1.0)
-    q5 = torch.stack([torch.acos(c5), -torch.acos(c5)], dim=-1)  # (N, 2, 2)
-    s5 = torch.sin(q5)
-    # q6: z1 in tool0 axes is (s5 c6, -s5 s6, c5)
-    xz, yz = dot_z1(x6).unsqueeze(-1), dot_z1(y6).unsqueeze(-1)
-    singular = s5.abs() < 1e-10
-    sg = torch.where(s5 < 0, -1.0, 1.0).to(T0.dtype)
-    q6 = torch.atan2(-yz * sg, xz * sg)
-    q6 = torch.where(singular, ref6.view(N, 1, 1).expand_as(q6), q6)
-    return q1, q5, q6, shoulder_ok
-
-
-def _planar_3r(T0: Tensor, q1: Tensor, q5: Tensor, q6: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Joints 2-4 (a planar 3R arm) for every shoulder/wrist branch: ``(N, 2, 2, 2)`` each (last: elbow
-    branch), and ``elbow_ok`` ``(N, 2, 2)``."""
-    N = T0.shape[0]
-    d1, d5, d6 = UR5E_DH["d"][0], UR5E_DH["d"][4], UR5E_DH["d"][5]
-    a2, a3 = UR5E_DH["a"][1], UR5E_DH["a"][2]
-    # T14 = A1^-1 T06 A6^-1 A5^-1
-    Q1 = q1.unsqueeze(-1).expand_as(q5)
-    A1 = dh_transform(Q1, d1, 0.0, math.pi / 2)
-    A5 = dh_transform(q5, d5, 0.0, -math.pi / 2)
-    A6 = dh_transform(q6, d6, 0.0, 0.0)
-    T14 = _inv_h(A1) @ T0.view(N, 1, 1, 4, 4) @ _inv_h(A6) @ _inv_h(A5)  # (N, 2, 2, 4, 4)
-    px, py = T14[..., 0, 3], T14[..., 1, 3]  # frame 3's origin in frame 1 (d4 runs along z1)
-    c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-    elbow_ok = c3.abs() <= 1.0 + 1e-10  # rounding at full stretch; the FK check catches the rest
-    acos3 = torch.acos(c3.clamp(-1.0, 1.0))
-    q3 = torch.stack([acos3, -acos3], dim=-1)  # (N, 2, 2, 2)
-    s3, cc3 = torch.sin(q3), torch.cos(q3)
-    q2 = torch.atan2(py, px).unsqueeze(-1) - torch.atan2(a3 * s3, a2 + a3 * cc3)
-    q234 = torch.atan2(T14[..., 1, 0], T14[..., 0, 0]).unsqueeze(-1)
-    q4 = q234 - q2 - q3
-    return q2, q3, q4, elbow_ok
-
-
-def _continue_branches(sols: Tensor, valid: Tensor, reachable: Tensor, seed: Tensor) -> tuple[Tensor, Tensor]:
-    """Greedy continuation along each trajectory: at every point the branch nearest to the previous valid point.
-
-    Sequential in T (the choice depends on the previous one) but batched over B and the 8 branches;
-    the wrapped difference added to the reference is the unwrapping. ``sols`` ``(B, T, 8, 6)``,
-    ``valid`` ``(B, T, 8)``, ``reachable`` ``(B, T)``, ``seed`` ``(B, 6)``. Returns the joints
-    ``(B, T, 6)`` and the largest joint step from the previous reference ``(B, T)`` (0 at ``t = 0``).
-    """
-    B, T = sols.shape[:2]
-    joints = torch.empty(B, T, 6, dtype=sols.dtype, device=sols.device)
-    step = torch.zeros(B, T, dtype=sols.dtype, device=sols.device)
-    ref = seed
-    ar = torch.arange(B, device=sols.device)
-    inf = torch.tensor(float("inf"), dtype=sols.dtype, device=sols.device)
-    for t in range(T):
-        d = _wrap(sols[:, t] - ref.unsqueeze(1))  # (B, 8, 6)
-        cost = torch.where(valid[:, t], (d * d).sum(-1), inf)
-        dk = d[ar, cost.argmin(-1)]
-        qt = ref + dk
-        ok_t = reachable[:, t]
-        joints[:, t] = qt
-        if t > 0:  # the seed only selects the branch: the first point may lie far from it
-            step[:, t] = dk.abs().amax(-1)
-        ref = torch.where(ok_t.unsqueeze(-1), qt, ref)
-    return joints, step
-
-
-def _ik_status(reachable: Tensor, within: Tensor, pos_err: Tensor, rot_err: Tensor, step: Tensor,
-               max_joint_step: float | None, position_tol: float, orientation_tol: float) -> Tensor:
-    """:class:`IKStatus` codes ``(B, T)``; where several apply, the later in this order wins:
-    NOT_CONVERGED, DISCONTINUOUS, JOINT_LIMIT, UNREACHABLE."""
-    status = torch.full(reachable.shape, int(IKStatus.OK), dtype=torch.int64, device=reachable.device)
-    converged = (pos_err <= position_tol) & (rot_err <= orientation_tol)
-    status[reachable & ~converged] = int(IKStatus.NOT_CONVERGED)
-    if max_joint_step is not None:
-        status[reachable & converged & (step > max_joint_step)] = int(IKStatus.DISCONTINUOUS)
-    status[reachable & ~within] = int(IKStatus.JOINT_LIMIT)
-    status[~reachable] = int(IKStatus.UNREACHABLE)
-    return status
