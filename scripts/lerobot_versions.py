@@ -1,4 +1,4 @@
-"""LeRobot version matrix (issue 14): the dataset, policy and plugin tests against several lerobot releases.
+"""LeRobot version matrix: the dataset, policy and plugin tests against several lerobot releases.
 
 For each ``VERSION:PYTHON`` entry this builds a fresh virtual environment *outside* the repository
 (``ROOT/<version>-py<python>/venv``), installs the project (from a snapshot of the working tree, non-editable,
@@ -8,10 +8,10 @@ runs the tests with that environment's python from the repository root, ``PYTHON
 repository's sources (so the tests, ``python -m tlfsd_torch`` and the plugins all use the working tree's code;
 the installed copy only supplies the dependencies, metadata and console scripts). One install at a time.
 
-    python benchmarks/lerobot_versions.py                      # default matrix, results in /tmp/tlfsd_lerobot_matrix
-    python benchmarks/lerobot_versions.py --matrix 0.7.1:3.12  # one entry
-    python benchmarks/lerobot_versions.py --matrix '0.6.*:3.12' --reuse   # newest 0.6.x, keep an existing env
-    python benchmarks/lerobot_versions.py --report              # only print the table of ROOT/results.json
+    python scripts/lerobot_versions.py                         # default matrix, results in /tmp/tlfsd_lerobot_matrix
+    python scripts/lerobot_versions.py --matrix 0.7.1:3.12     # one entry
+    python scripts/lerobot_versions.py --matrix '0.6.*:3.12' --reuse      # newest 0.6.x, keep an existing env
+    python scripts/lerobot_versions.py --report                 # only print the table of ROOT/results.json
 
 Entries of an earlier results file for other versions are kept (``--fresh`` drops them); ``--reuse`` keeps the
 venv of an entry whose earlier install succeeded and only reruns its tests.
