@@ -9,7 +9,7 @@ PYTHON ?= $(shell command -v python3.12 2>/dev/null || (command -v pyenv >/dev/n
 
 venv: $(STAMP)
 
-# the LeRobot plugins (plugins/, see README "LeRobot command line") are installed with the rest, so that
+# the LeRobot plugins (plugins/, see docs/integrations.md) are installed with the rest, so that
 # lerobot-eval finds --env.type=tlfsd_* and --policy.type=tlfsd
 PLUGINS := plugins/lerobot_env_tlfsd plugins/lerobot_policy_tlfsd
 

@@ -169,7 +169,7 @@ def main() -> None:
     add("1000 starts, shared indices, failure_strength=0.5", timeit(lambda: fixed.reproduce(many), R),
         target=10.0)
 
-    # --- the clearance from the failed set (issue 13): rescue tasks where it is active
+    # --- the clearance from the failed set: rescue tasks where it is active
     clearance_rows_(add, R)
 
     # --- solver-level: 1000 independent problems T=100, n=3

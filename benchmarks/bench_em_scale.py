@@ -6,7 +6,7 @@ encoding fits, in one batched call, ``fit_trajectory_gmm(sets, t, n_components="
 k_range=(1, 8), reg_covar=1e-4, points_per_demo=50)`` with sets = [all M successful demos, the
 demos of each of the 3 true modes, the M/3 failed demos]. ``chunk_size="auto"`` (the default: the
 chunked path above a few thousand rows per set) is compared with ``chunk_size=None`` (everything in
-one batched evaluation, the path before chunking; its numbers are those of the old code).
+one batched evaluation).
 
 Every (M, n, path) runs in its own subprocess with one torch thread and an address-space cap
 (``--cap-gb``), so a memory blow-up is reported as "out of memory at the cap" instead of stopping

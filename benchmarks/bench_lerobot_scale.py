@@ -1,4 +1,4 @@
-"""Benchmark (issue 12, Must show 3): a 500-episode LeRobot dataset through ``python -m tlfsd_torch fit``.
+"""Benchmark: a 500-episode LeRobot dataset through ``python -m tlfsd_torch fit``.
 
 Writes, with :func:`tlfsd_torch.datasets.export_dataset`, a LeRobot v3.0 dataset of ``--episodes``
 episodes (default 500: 3/4 successful, 1/4 failed) of exactly ``--frames`` frames (default 300) with

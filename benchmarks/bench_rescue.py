@@ -1,4 +1,4 @@
-"""Issue 13: rescue tasks, failed-only refinement and failed-only scenes, library defaults vs the alternatives.
+"""Rescue tasks, failed-only refinement and failed-only scenes, library defaults vs the alternatives.
 
 Rescue tasks (:func:`tlfsd_torch.tasks.rescue.make_rescue_suite`, 2-D and 3-D alternating): every
 method fits the task's demos and reproduces under ``{0: start, -1: goal}``; the table gives the
@@ -10,7 +10,7 @@ sufficient condition where the clearance was solved, feasible where it was not).
 
 Methods: ``tlfsd`` (library defaults: ``failure="clearance"``), ``successful_only`` (defaults,
 ``failed=None``), ``weight`` (``failure="weight"``: the failed term's budgeted weight alone, the
-default before issue 13), ``weight_strength_0.9`` (and ``failure_strength=0.9``) and
+paper's way), ``weight_strength_0.9`` (and ``failure_strength=0.9``) and
 ``smoother_successful_only`` (``failed=None``, ``smoothness=0.0005``, 20x smaller than the default).
 
 Failed-only layouts (:func:`tlfsd_torch.tasks.rescue.make_failed_only_suite`): a model fitted

@@ -1,4 +1,4 @@
-"""Benchmark (issue 12): TLFSD fit and reproduction at real dataset sizes, with the mode-discovery checks.
+"""Benchmark: TLFSD fit and reproduction at real dataset sizes, with the mode-discovery checks.
 
 For every (n, true modes, M) a generated obstacle task
 (:func:`tlfsd_torch.tasks.scale_tasks.make_scale_task`: M successful demos around the box on

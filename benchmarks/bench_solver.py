@@ -3,8 +3,8 @@
 Prints a table (case, ours ms, baseline ms, ratio = baseline / ours) and writes
 benchmarks/results/solver.json. Baselines: scipy.linalg.solveh_banded (the block band converted to
 scipy's scalar lower-banded storage, bandwidth (p+1) n - 1), a naive per-time-step torch block
-Cholesky loop, dense torch.linalg.cholesky for small T, and the previous implementation ("old path":
-the batch-first LAPACK/bmm cyclic reduction, still used for single small chains and blocks > 8).
+Cholesky loop, dense torch.linalg.cholesky for small T, and the LAPACK/bmm path (``force_path("lapack")``, labelled
+"old path": the batch-first cyclic reduction the solver uses for single small chains and blocks > 8).
 Medians of repeated runs, float64, torch's default thread count unless --threads is given.
 """
 
@@ -91,7 +91,7 @@ def ours(Hb, b):
 
 
 def old_path(Hb, b):
-    """The previous implementation (batch-first LAPACK/bmm cyclic reduction), forced."""
+    """The LAPACK/bmm path (batch-first cyclic reduction), forced."""
     with force_path("lapack"):
         return banded_cholesky(Hb).solve(b)
 

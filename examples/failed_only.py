@@ -7,8 +7,8 @@ With the library defaults (the clearance) a failed-only reproduction keeps a cle
 ``clearance_floor`` times the chord (first 0.1) from the failed mean and from every failed demo,
 inside a bound (every point within half the chord of the start-goal segment: bounded by
 construction), and bends smoothly (a small bending term); each failure doubles the floor (no
-refit). ``failure="weight"`` (the paper's failed term at the budgeted weight, the default before
-issue 13: each failure joins the failed set and the model is refitted) is run the same way.
+refit). ``failure="weight"`` (the paper's failed term at the budgeted weight: each failure joins the
+failed set and the model is refitted) is run the same way.
 
 Rows: a generated layout (:func:`tlfsd_torch.tasks.rescue.make_failed_only_layout`, 2-D, its own
 units and rotation) and, when the paper data is present (``../shared/data`` or ``$TLFSD_DATA``),
@@ -23,7 +23,7 @@ Writes ``OUT/failed_only.png`` and prints, per case and method, the iterations t
 The refined model's crossing balls (where a failed reproduction met the failed demo,
 ``model.crossings_``) are drawn as dashed purple circles at the radius kept.
 
-Measured (this script, session 6): on the generated layout the defaults clear at iteration 1
+Measured (this script): on the generated layout the defaults clear at iteration 1
 (length 1.37 chords), ``failure="weight"`` not within 3; on the paper data (``TLFSD()`` at its
 default 100 points, the data's constraints by phase) the defaults clear at iteration 2 (1.95
 chords, no turn sharper than 90 degrees: the first reproduction crosses the failed demo inside

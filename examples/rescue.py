@@ -8,7 +8,7 @@ too slowly and clips the box. Three models, all with library defaults otherwise,
 ``{0: start, -1: goal}``:
 
 * ``successful only``: ``TLFSD().fit(successful)`` (the failed demos unused);
-* ``failure="weight"``: the paper's failed term at the budgeted weight (the default before issue 13);
+* ``failure="weight"``: the paper's failed term at the budgeted weight;
 * ``default (clearance)``: ``TLFSD().fit(successful, failed)``: the model's own reproduction is kept
   unless it comes closer to the failed GMR mean than the successful demos are; there it is replaced
   by the certified local minimiser of the same cost under that clearance.
@@ -25,7 +25,7 @@ envelope, and both ("good"). The same table is printed.
     OMP_NUM_THREADS=1 .venv/bin/python examples/rescue.py [--out OUT] [--n 20] [--seed 0]
 
 About 20 s with the defaults (``--n 20``) on one CPU thread. ``benchmarks/bench_rescue.py --n 100``
-gives the 100-task numbers of the README.
+gives the 100-task numbers (docs/benchmarks.md).
 """
 
 from __future__ import annotations

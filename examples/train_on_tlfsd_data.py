@@ -1,4 +1,4 @@
-"""Issue 14: a neural LeRobot policy (ACT) trained on raw successful episodes vs on TLFSD-generated data.
+"""A neural LeRobot policy (ACT) trained on raw successful episodes vs on TLFSD-generated data.
 
 Scene: ``data/reaching_2d_obstacle`` (10 successful, 6 failed mouse-like episodes round a hidden
 box) and the env of that scene (``--env.type=tlfsd_point_reach_2d --env.scene=...``, horizon 50).
@@ -15,7 +15,7 @@ box) and the env of that scene (``--env.type=tlfsd_point_reach_2d --env.scene=..
    chunk 10) for the same ``--steps`` on each, then ``lerobot-eval`` of each checkpoint and of TLFSD
    itself (``fit --policy-out``) on ``--episodes`` episodes with fixed seeds (0 ...).
 
-Measured (session 6, one CPU thread, 5000 steps, 100 episodes): ACT on raw 98%, ACT on TLFSD data
+Measured (one CPU thread, 5000 steps, 100 episodes): ACT on raw 98%, ACT on TLFSD data
 100%, TLFSD 100% (wall 265 s); with ``--start-radius 0.12`` (starts wider than the demos') 99%, 100%,
 100% (257 s). Each training takes about 100 s.
 

@@ -7,7 +7,7 @@ then holds (sets x samples x components) numbers at once, and the cost stays lin
 of samples. :class:`RowChunks` is that plan:
 
 * **one batched chunk** (``chunk_size=None``): every data set and every row at once, the fully
-  batched path of the code before chunking (its results bit for bit);
+  batched path;
 * **per-set chunks** (``chunk_size`` an int): chunk ``(b, lo, hi)`` holds rows ``lo:hi`` of data
   set ``b`` only, and the rows after a set's last nonzero-weight sample (the padding of sets of
   different sizes) are never visited (they would add exact zeros).
@@ -15,14 +15,15 @@ of samples. :class:`RowChunks` is that plan:
 Sums over chunks equal the one-chunk sums up to rounding (a different summation order, about
 ``1e-16`` relative); with one chunk the sums are the very same operations as the batched path.
 
-``chunk_size="auto"`` (the default) keeps one batched chunk for small data, so that small fits are
-exactly those of before: while the sets have at most :data:`BATCHED_MAX_ROWS` rows and the largest
+``chunk_size="auto"`` (the default) keeps one batched chunk for small data, so that small fits take
+the fully batched path: while the sets have at most :data:`BATCHED_MAX_ROWS` rows and the largest
 intermediate of the batched path, (sets x samples x components) float numbers, stays under
 :data:`BATCHED_BUDGET_BYTES`. Otherwise it uses per-set chunks of about :data:`AUTO_CHUNK_BYTES`
 of (components x rows) numbers: small enough that a chunk stays in the processor cache and its
 tensors are cheap to allocate, large enough that the per-chunk torch calls cost little. (The
 chunked path is also faster on small data, from a few hundred rows per set on, since it skips done
-mixtures and padding components; the batched path is kept there for bit-for-bit continuity.)
+mixtures and padding components; the batched path is kept there so that small fits give exactly the
+one-chunk results.)
 """
 
 from __future__ import annotations

@@ -41,12 +41,12 @@ class DataMissing(FileNotFoundError):
 
 @dataclass
 class Claim:
-    """One "Must show" statement of issue 4, checked on the data.
+    """One claim about the paper's experiments, checked on the data.
 
     Attributes
     ----------
     text : str
-        The claim as the issue (or the paper) states it.
+        The claim, in the paper's words or as this project states it.
     holds : bool
         Whether our measurement supports it.
     detail : str

@@ -65,7 +65,7 @@ def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figu
     to_s = {n: float(np.linalg.norm(X - m_s, axis=-1).mean()) for n, X in recs.items()}
     rows = [[n, err[n], near[n], to_s[n], eta[n][0], eta[n][1], mode[n]] for n in recs]
     worst = max(err.values())
-    # the scene: the demos' bounding box grown by 50 % of its size on every side (issue 13)
+    # the scene: the demos' bounding box grown by 50 % of its size on every side
     pts = np.concatenate([*S, *F])
     lo, hi = pts.min(0), pts.max(0)
     grow = 0.5 * (hi - lo)

@@ -1,4 +1,4 @@
-"""Issue 13's task families: *rescue* tasks (the failed set must rescue a reproduction) and failed-only layouts.
+"""The clearance's task families: *rescue* tasks (the failed set must rescue a reproduction) and failed-only layouts.
 
 Outside the core, like the rest of :mod:`tlfsd_torch.tasks`. Both families are built with NumPy
 from a :class:`numpy.random.Generator` (float64, deterministic from a seed) in a canonical frame
