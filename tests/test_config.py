@@ -92,7 +92,8 @@ def test_errors_are_identical_through_constructor_configure_and_call(tiny_fit, n
     through_call = _message(lambda: model.reproduce(cons, **{name: value}))
     assert through_init == through_configure == through_call
     if isinstance(value, float):  # a tensor is validated by its value
-        assert _message(lambda: model.reproduce(cons, **{name: torch.tensor(value, dtype=torch.float64)})) == through_init
+        as_tensor = torch.tensor(value, dtype=torch.float64)
+        assert _message(lambda: model.reproduce(cons, **{name: as_tensor})) == through_init
 
 
 def test_encoding_settings_cannot_change_for_one_call(tiny_fit):
