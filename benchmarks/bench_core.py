@@ -131,6 +131,23 @@ def _clearance_case(add, R: int, n: int) -> None:
         max(3, R // 4)), base, "LAPACK banded solve loop (x1000)", target=50.0)
 
 
+def per_call_rows(add, model: TLFSD, cons: dict, R: int) -> list[float]:
+    """Per-call settings keep their plans: 100 calls with one, against 100 plain calls, interleaved
+    pair by pair in this process; returns the ratios (the goal: at most 2)."""
+    ratios = []
+    for name, kw in (("failure_strength=0.5", {"failure_strength": 0.5}), ("smoothness=0.02", {"smoothness": 0.02}),
+                     ("both", {"failure_strength": 0.5, "smoothness": 0.02})):
+        model.reproduce(cons, **kw)
+        plain, call = [], []
+        for _ in range(max(3, R // 4)):
+            plain.append(timeit(lambda: [model.reproduce(cons) for _ in range(100)], 1, warmup=0))
+            call.append(timeit(lambda kw=kw: [model.reproduce(cons, **kw) for _ in range(100)], 1, warmup=0))
+        p, c = sorted(plain)[len(plain) // 2], sorted(call)[len(call) // 2]
+        ratios.append(c / p)
+        add(f"100 calls with {name} per call", c, p, "100 plain calls", target=2 * p)
+    return ratios
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=20)
@@ -159,6 +176,8 @@ def main() -> None:
     fixed = TLFSD(n_points=100, failure_strength=0.5).fit(task.successful, task.failed)
     fixed.reproduce(cons)
     add("reproduce, T=100 n=3, failure_strength=0.5", timeit(lambda: fixed.reproduce(cons), R), target=2.0)
+
+    ratios = per_call_rows(add, model, cons, R)
 
     # --- 1000 start points sharing constraint indices
     rng = np.random.default_rng(0)
@@ -227,14 +246,17 @@ def main() -> None:
         bl = f"{r['baseline_ms']:.1f}" if r["baseline_ms"] else ""
         ratio = f"{r['ratio']:.1f}" if r["ratio"] else ""
         print(f"{r['case']:<58}{r['ours_ms']:>10.3f}{tgt:>8}{bl:>13}{ratio:>10}  {r['baseline']}")
+    print(f"per-call settings, 100 calls / 100 plain calls: {', '.join(f'{r:.2f}' for r in ratios)} "
+          f"({'PASS' if max(ratios) <= 2 else 'FAIL'}: at most 2)")
     print("GMM mean log-likelihood per sample, K=1..8:")
     print("  ours   ", " ".join(f"{v:8.4f}" for v in ll_ours))
     print("  sklearn", " ".join(f"{v:8.4f}" for v in ll_sk))
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "core.json").write_text(json.dumps({"rows": rows, "gmm_ll_ours": ll_ours, "gmm_ll_sklearn": ll_sk,
-                                               "linear_T_ms": lin, "torch": torch.__version__,
-                                               "threads": torch.get_num_threads()}, indent=2))
+                                               "linear_T_ms": lin, "per_call_ratios": ratios,
+                                               "torch": torch.__version__, "threads": torch.get_num_threads()},
+                                              indent=2))
     print(f"wrote {out / 'core.json'}")
 
 
