@@ -47,15 +47,16 @@ from __future__ import annotations
 
 import warnings
 from collections import deque
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..errors import InputError
-from .demonstrators import LabelledDemos, time_warp, tremor
-from .rollout import rollout
+from .demonstrators import time_warp, tremor
+from .rollout import Rollout
+from .simulator import Controller, EpisodeBase, EpisodeDemos, FollowerBase, TaskBase, collect
 
 __all__ = ["U_MAZE", "KP", "KD", "SUCCESS_RADIUS", "PointMazeTask", "MazeEpisode", "MazeDemos", "pd_action",
            "straight_controller", "RoundTheUDemonstrator", "maze_demonstrations", "MazePlanFollower"]
@@ -70,9 +71,8 @@ KP, KD = 100.0, 2.3
 
 SUCCESS_RADIUS = 0.45  # the env's success distance, maze units
 
-#: a controller maps ``(observation (6,), step)`` to an action ``(2,)``, or is an object with
-#: ``reset(observation)`` and ``act(observation, step)``
-Controller = Callable[[np.ndarray, int], np.ndarray]
+# a controller here (:data:`~tlfsd_torch.envs.simulator.Controller`) maps ``(observation (6,), step)``
+# to an action ``(2,)``, or is an object with ``reset(observation)`` and ``act(observation, step)``
 
 
 def _import_gym():
@@ -97,8 +97,11 @@ def pd_action(target: np.ndarray, xy: np.ndarray, vel: np.ndarray, kp: float = K
 
 
 @dataclass
-class MazeEpisode:
+class MazeEpisode(EpisodeBase):
     """One rollout of a controller in a :class:`PointMazeTask`.
+
+    Its :attr:`label` is the env's success (a wall contact does not fail it, :attr:`contact_fails`);
+    :attr:`clean` is the stricter label, the env's success without touching a wall.
 
     Attributes
     ----------
@@ -127,15 +130,12 @@ class MazeEpisode:
     steps: int
     seed: int
 
-    @property
-    def label(self) -> bool:
-        """Successful: the env's success."""
-        return bool(self.success)
+    contact_fails: ClassVar[bool] = False
 
     @property
-    def clean(self) -> bool:
-        """The env's success without touching a wall (a stricter label, see :func:`maze_demonstrations`)."""
-        return bool(self.success and not self.wall_contact)
+    def path(self) -> np.ndarray:
+        """The xy path ``(T + 1, 2)``: what the demos keep."""
+        return self.xy
 
 
 def _free_cell(maze_map: list[list[int]], cell: Any, name: str) -> np.ndarray:
@@ -148,8 +148,10 @@ def _free_cell(maze_map: list[list[int]], cell: Any, name: str) -> np.ndarray:
     return np.array([r, k])
 
 
-class PointMazeTask:
+class PointMazeTask(TaskBase):
     """``PointMaze_UMaze-v3`` with fixed start and goal cells, seeded layouts and labelled rollouts.
+
+    :meth:`run` records a :class:`MazeEpisode`; the stall test watches the ball's xy.
 
     Parameters
     ----------
@@ -160,6 +162,8 @@ class PointMazeTask:
     maze_map : list of list of int
         The maze (1 = wall); default :data:`U_MAZE`.
     """
+
+    position = slice(0, 2)
 
     def __init__(self, start_cell: Sequence[int] = (3, 1), goal_cell: Sequence[int] = (1, 1), *,
                  max_steps: int = 300, maze_map: list[list[int]] | None = None):
@@ -260,20 +264,11 @@ class PointMazeTask:
                 return True
         return False
 
-    def run(self, controller: Controller | Any, seed: int, *, settle: int = 5, stall: int | None = 20) -> MazeEpisode:
-        """Roll ``controller`` out from the layout of ``seed`` and label it.
-
-        The episode runs until ``settle`` steps after the first success, or ``max_steps``. The
-        recording stops there, or earlier when the ball has stalled (moved under 1 mm in ``stall``
-        steps) before success; the label always looks at the whole episode.
-
-        ``controller`` is a callable ``(obs (6,), step) -> action (2,)``, or an object with
-        ``reset(obs)`` and ``act(obs, step)`` (:class:`MazePlanFollower`, :class:`RoundTheUDemonstrator`).
-        """
-        r = rollout(self, controller, seed, position=slice(0, 2), settle=settle, stall=stall)
+    def episode(self, r: Rollout, seed: int) -> MazeEpisode:
+        """The :class:`MazeEpisode` of the rollout ``r`` (:meth:`run`)."""
         O = r.observations
         return MazeEpisode(O[:, 0:2], O[:, 2:4], r.actions.reshape(-1, 2), O[0, 4:6].copy(), r.success,
-                           r.wall_contact, r.steps, int(seed))
+                           r.wall_contact, r.steps, seed)
 
 
 # ---------------------------------------------------------------------------------------------- controllers
@@ -361,27 +356,12 @@ class RoundTheUDemonstrator:
 
 # ---------------------------------------------------------------------------------------------- demonstrations
 @dataclass
-class MazeDemos(LabelledDemos):
+class MazeDemos(EpisodeDemos):
     """Labelled maze episodes: ``trajectories`` are the xy paths ``(T_i + 1, 2)``, maze units.
 
-    Extra attributes: ``episodes`` (the :class:`MazeEpisode` of each).
+    Extra attributes: ``episodes`` (the :class:`MazeEpisode` of each). A demo's label is the one
+    :func:`maze_demonstrations` gave it (the env's success, or ``clean``).
     """
-
-    episodes: list[MazeEpisode] = field(default_factory=list)
-
-    def add(self, ep: MazeEpisode, kind: str, label: bool | None = None) -> None:
-        self.trajectories.append(ep.xy)
-        self.cartesian.append(ep.xy)
-        self.labels.append(ep.label if label is None else bool(label))
-        self.kinds.append(kind)
-        self.episodes.append(ep)
-
-    def mean_steps(self) -> float:
-        """Mean number of recorded steps of the successful demonstrations."""
-        eps = [e for e, ok in zip(self.episodes, self.labels, strict=True) if ok]
-        if not eps:
-            raise InputError("no successful demonstration: the plan follower needs at least one")
-        return float(np.mean([len(e.actions) for e in eps]))
 
 
 def maze_demonstrations(task: PointMazeTask, n_successful: int = 5, n_failed: int = 5, *, seed: int = 1000,
@@ -416,33 +396,26 @@ def maze_demonstrations(task: PointMazeTask, n_successful: int = 5, n_failed: in
     if not isinstance(straight_every, int) or straight_every < 0:
         raise InputError(f"straight_every must be an int >= 0, got {straight_every!r}")
     person = RoundTheUDemonstrator(task, np.random.default_rng(seed), **demonstrator)
-    demos = MazeDemos()
-    n_ok = lambda: sum(demos.labels)
-    need = lambda ok: n_ok() < n_successful if ok else len(demos) - n_ok() < n_failed
-    for attempt in range(max_tries):
-        if not need(True) and not need(False):
-            break
-        straight = straight_every > 0 and need(False) and (attempt % straight_every == straight_every - 1
+
+    def attempt(i: int, need: Any) -> tuple[str, MazeEpisode, bool]:
+        straight = straight_every > 0 and need(False) and (i % straight_every == straight_every - 1
                                                             or not need(True))
         kind, ctrl = ("straight", straight_controller()) if straight else ("round", person)
-        ep = task.run(ctrl, seed + attempt, settle=settle)
-        ok = ep.label if label == "success" else ep.clean
-        if need(ok):
-            demos.add(ep, kind, ok)
-    if need(True) or need(False):
-        raise RuntimeError(f"got {n_ok()} successful and {len(demos) - n_ok()} failed demonstrations "
-                           f"in {max_tries} tries")
-    return demos
+        ep = task.run(ctrl, seed + i, settle=settle)
+        return kind, ep, (ep.label if label == "success" else ep.clean)
+
+    return collect(MazeDemos(), n_successful, n_failed, attempt, max_tries)
 
 
 # ---------------------------------------------------------------------------------------------- policy
-class MazePlanFollower:
+class MazePlanFollower(FollowerBase):
     """A planner (TLFSD, or anything with ``reproduce(constraints)`` and ``n_points``) as a maze policy.
 
     On ``reset(obs)`` it plans the xy path ``{0: start, -1: goal}`` (:meth:`constraints`), then
     ``act`` sends ``pd_action(plan(phase), xy, v)`` with ``phase = (step + 1) / horizon`` (linear
-    interpolation between plan points, the last one held). A planner that ignores the
-    constraints (:class:`~tlfsd_torch.policies.GMRMeanPlanner`) is followed the same way.
+    interpolation between plan points, the last one held; :meth:`~FollowerBase.clock` with no lead).
+    A planner that ignores the constraints (:class:`~tlfsd_torch.policies.GMRMeanPlanner`) is
+    followed the same way.
 
     Parameters
     ----------
@@ -456,6 +429,8 @@ class MazePlanFollower:
         The PD gains (:func:`pd_action`).
     """
 
+    plan_dim = 2
+
     def __init__(self, model: Any, demos: MazeDemos | None = None, *, horizon: int | None = None,
                  kp: float = KP, kd: float = KD):
         if not hasattr(model, "reproduce") or not hasattr(model, "n_points"):
@@ -466,29 +441,22 @@ class MazePlanFollower:
             horizon = max(1, round(demos.mean_steps()))
         if not isinstance(horizon, int | np.integer) or horizon < 1:
             raise InputError(f"horizon must be a positive int (steps), got {horizon!r}")
-        self.model, self.T, self.horizon = model, int(model.n_points), int(horizon)
+        super().__init__(model)
+        self.horizon = int(horizon)
         self.kp, self.kd = float(kp), float(kd)
-        self.plan: np.ndarray | None = None
 
     @staticmethod
     def constraints(obs: np.ndarray) -> dict[int, np.ndarray]:
         """The plan's constraints from a reset observation ``(6,)``: the start and the goal."""
         return {0: obs[0:2].copy(), -1: obs[4:6].copy()}
 
-    def reset(self, obs: np.ndarray) -> None:
-        X = self.model.reproduce(self.constraints(np.asarray(obs, dtype=np.float64)))
-        self.plan = X.detach().cpu().numpy() if hasattr(X, "detach") else np.asarray(X)
-        if self.plan.shape != (self.T, 2) or not np.all(np.isfinite(self.plan)):
-            raise RuntimeError(f"the planner returned a bad plan (shape {self.plan.shape}, or non-finite)")
+    def replan(self, obs: np.ndarray) -> Any:
+        """The planner's plan from the reset observation ``obs (6,)`` (:meth:`constraints`)."""
+        return self.model.reproduce(self.constraints(obs))
 
     def target(self, k: int) -> np.ndarray:
         """The plan at phase ``(k + 1) / horizon``, ``(2,)``, maze units."""
-        if self.plan is None:
-            raise RuntimeError("call reset(obs) before act")
-        s = min((k + 1) / self.horizon, 1.0) * (self.T - 1)
-        i = min(int(s), self.T - 2)
-        w = s - i
-        return (1 - w) * self.plan[i] + w * self.plan[i + 1]
+        return self.at_phase(self.clock(k))
 
     def act(self, obs: np.ndarray, k: int) -> np.ndarray:
         return pd_action(self.target(k), obs[0:2], obs[2:4], self.kp, self.kd)
