@@ -18,7 +18,7 @@ from start to goal is blocked by the wall; a successful path goes round the U th
 cells (3, 3), (2, 3) and (1, 3). The walls are frictionless (``condim = 1``): a ball pushed along
 a wall slides; it only sticks when it is pushed straight into it.
 
-What the adapter adds:
+What the adapter adds (implementing the simulator protocol, :mod:`tlfsd_torch.envs.simulator`):
 
 - **Seeded episodes** (:meth:`PointMazeTask.reset`) with the start and goal cells fixed, and
   rollouts (:meth:`PointMazeTask.run`) recorded as a :class:`MazeEpisode` (xy path, velocities,

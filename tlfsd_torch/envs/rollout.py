@@ -1,8 +1,9 @@
 """Recording a controller's episode in a task adapter (:mod:`.metaworld`, :mod:`.pointmaze`).
 
-A *task* has ``reset(seed) -> obs``, ``step(action) -> (obs, success, wall_contact)`` and
-``max_steps``; a *controller* is a callable ``(obs, step) -> action`` or an object with
-``reset(obs)`` and ``act(obs, step)``.
+The run loop behind :meth:`~tlfsd_torch.envs.simulator.TaskBase.run`. A *task* has
+``reset(seed) -> obs``, ``step(action) -> (obs, success, wall_contact)`` and ``max_steps``; a
+*controller* is a callable ``(obs, step) -> action`` or an object with ``reset(obs)`` and
+``act(obs, step)`` (:mod:`tlfsd_torch.envs.simulator`).
 """
 
 from __future__ import annotations
