@@ -270,7 +270,7 @@ class FollowerBase(ABC):
     #: the plan's width ``n``, checked on reset where set (``None``: any width)
     plan_dim: ClassVar[int | None] = None
 
-    def __init__(self, model: Any):
+    def __init__(self, model: Planner):
         self.model, self.T = model, int(model.n_points)
         self.plan: np.ndarray | None = None
 
