@@ -1,4 +1,4 @@
-"""Reference (issue 13 prototype): the clearance reproduction by sequential interior-point QPs.
+"""Reference: the clearance reproduction by sequential interior-point QPs.
 
 What is solved
 --------------

@@ -110,7 +110,7 @@ def test_fit_progress_bars_on_stderr_and_off_with_no_progress(tiny, tmp_path, ca
     seen = []
     real_fit = TLFSD.fit
 
-    def fit(self, successful=None, failed=None, progress=False):  # a fit that takes progress (issue 12)
+    def fit(self, successful=None, failed=None, progress=False):  # a fit that takes progress
         seen.append(progress)
         return real_fit(self, successful, failed)
 

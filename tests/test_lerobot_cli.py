@@ -128,7 +128,7 @@ def _eval(policy_dir: Path, out_dir: Path, env_type: str, n: int, seed: int, *ex
 
 
 def test_lerobot_demo_on_the_dataset_scene(tmp_path):
-    """Issue 14, Must show 1 (what ``make lerobot-demo`` runs): the policy fitted on the dataset, judged in the
+    """What ``make lerobot-demo`` runs: the policy fitted on the dataset, judged in the
     env of the dataset's scene (``--env.scene``), >= 90 % over 20 episodes, episode by episode the same as
     ``evaluate_policy`` on the same seeds."""
     from tlfsd_torch.envs import scene_kwargs
@@ -150,7 +150,7 @@ def test_lerobot_demo_on_the_dataset_scene(tmp_path):
 @pytest.mark.parametrize("env_type,gym_id", [("tlfsd_point_reach_3d", "tlfsd_torch/PointReach3D-v0"),
                                              ("tlfsd_ur5e_reach", "tlfsd_torch/UR5eReach-v0")])
 def test_lerobot_eval_3d_and_ur5e(tmp_path, env_type, gym_id):
-    """Issue 14, Must show 2: scripted demos of the env exported as a LeRobot dataset, ``fit --policy-out``,
+    """Scripted demos of the env exported as a LeRobot dataset, ``fit --policy-out``,
     ``lerobot-eval`` (4 episodes): the per-episode successes equal ``evaluate_policy``'s."""
     import gymnasium as gym
 

@@ -244,7 +244,7 @@ def test_default_alpha_resolution_independence():
 
 @pytest.mark.parametrize("resample", ["arclength", "time"])
 def test_fig6_default_multicoordinate_beats_cartesian(fig6, resample):
-    # issue 13, Must show 4: with the library's default alpha (no hand-set weights), the
+    # with the library's default alpha (no hand-set weights), the
     # multi-coordinate reproduction is closer in curvature (CRV) to the nearest successful demo
     d, S, F = fig6
     Xc = TLFSD(resample=resample).fit(S, F).reproduce(d.constraints)

@@ -212,7 +212,7 @@ def test_fitting_inside_refine_resamples_once():
 
 @pytest.mark.skipif(not HAS_DATA, reason="paper data ../shared/data/iterate_from_failure_2d is absent")
 def test_paper_iterate_from_failure_with_defaults():
-    """Issue 13: on iterate_from_failure_2d the library defaults clear within 3 iterations, fitted first."""
+    """On iterate_from_failure_2d the library defaults clear within 3 iterations, fitted first."""
     mod = _example()
     from tlfsd_torch.paper.data import load_paper_data
 

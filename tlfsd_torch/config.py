@@ -146,7 +146,7 @@ class TLFSDConfig:
         (mode, budgeted weight) is kept wherever it stays as far from the failed mean as the
         successful demos are; elsewhere the reproduction is the certified local minimiser of the
         same cost under that clearance (:mod:`tlfsd_torch.clearance.hazard`). ``"weight"``: the failed
-        term's weight alone (the paper's term below ``eta*``; the behaviour before issue 13).
+        term's weight alone (the paper's term below ``eta*``).
         ``"auto"`` (default): the clearance for Cartesian-only models, the weight for models with
         shape coordinates (tangent, Laplacian), which reproduce the demonstrated shape wherever the
         constraints put it and which a position rule at the same phase would bend. Strict mode

@@ -204,7 +204,7 @@ def test_bad_input_raises():
 
 
 def test_failed_only_problems_are_certified():
-    """Bound rows and several repellers, from the straight line (issue 13): the convex-concave steps
+    """Bound rows and several repellers, from the straight line: the convex-concave steps
     alone creep here (seed 292677358 stopped at stationarity 7e-5 after 60 steps); the SQP steps,
     rated by the KKT residual or by ``J`` after putting points back on their balls, finish it."""
     from tlfsd_torch.tasks.rescue import make_failed_only_suite

@@ -185,7 +185,7 @@ def test_follower_steers_at_the_plan_ahead_by_the_controllers_lag(reach, reach_d
         want = np.clip(mw.GAIN * (f.target((k + 1 + 4.0) / f.horizon) - obs[0:3]), -1, 1)
         np.testing.assert_allclose(f.act(obs, k)[:3], want, rtol=0, atol=1e-12)
     # steered ahead, the hand is where the plan is at the clock (the gripper's time): tracking
-    # error 25.6 -> 8.1 mm over 20 reach episodes (session 9); here one episode, at least halved
+    # error 25.6 -> 8.1 mm over 20 reach episodes; here one episode, at least halved
     def tracking_error(follower):
         ep = reach.run(follower, 3)
         K = min(len(ep.hand) - 1, follower.horizon)

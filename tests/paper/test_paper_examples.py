@@ -1,4 +1,4 @@
-"""The paper's comparisons (issue 4, "Must show") on the paper's own data, ../shared/data.
+"""The paper's comparisons on the paper's own data, ../shared/data.
 
 Each test runs one experiment of :mod:`tlfsd_torch.paper` without its figure and
 asserts the measured claims; they skip where the data are absent.

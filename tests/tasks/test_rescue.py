@@ -1,4 +1,4 @@
-"""Issue 13 groundwork: the rescue / failed-only generators (tlfsd_torch.tasks.rescue) and the
+"""The rescue / failed-only generators (tlfsd_torch.tasks.rescue) and the
 clearance prototype (clearance_oracle): its rebuilt objective, KKT certificate, a
 cross-check against scipy.optimize, batching, scale invariance and what it does on the tasks."""
 

@@ -1,4 +1,4 @@
-"""The model at dataset sizes (issue 12): bounded modes and hazard, order independence, mode labels, progress."""
+"""The model at dataset sizes: bounded modes and hazard, order independence, mode labels, progress."""
 
 from __future__ import annotations
 

@@ -94,7 +94,7 @@ class MetaWorldDemos(EpisodeDemos):
         Why the approach points: pinned only at hover and grasp, the plan between them is the
         demos' mean *absolute* descent, which for a puck elsewhere bends the hand off it; the
         fingers then land on the puck and knock it (push-wall: 21 of 40 episodes, 52% success;
-        with ``APPROACH`` 88%, and pick-place-wall 0/30 -> 15/30, session 9).
+        with ``APPROACH`` 88%, and pick-place-wall 0/30 -> 15/30).
         """
         fr = sorted({float(f) for f in approach})
         if any(not 0.0 < f < 1.0 for f in fr):

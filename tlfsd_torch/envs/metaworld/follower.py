@@ -46,7 +46,7 @@ class PlanFollower(FollowerBase):
     moving at constant speed by ``1 / (gain * MOCAP_STEP) - 1`` steps, and the hand trails its
     mocap by about one more: the default lead ``1 / (gain * MOCAP_STEP)`` (4 steps at the default
     gain) gave the smallest tracking error of leads 0-6 on all three wall tasks (reach 25.6 -> 8.1
-    mm, push 22.0 -> 6.0, pick-place 32.7 -> 8.9; 20 episodes each, session 9). Without it the
+    mm, push 22.0 -> 6.0, pick-place 32.7 -> 8.9; 20 episodes each). Without it the
     hand was 3 cm above the puck when the demonstrated gripper profile closed the fingers
     (pick-place-wall 43% -> 87%, push-wall 87% -> 100% on 30 episodes).
 
