@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ..errors import InputError, NotPositiveDefiniteError
+from ...errors import InputError, NotPositiveDefiniteError
 
 __all__ = [
     "BandedCholesky",
