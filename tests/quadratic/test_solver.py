@@ -362,10 +362,10 @@ def test_paths_agree_on_large_batch():
 
 def test_force_path_is_scoped_and_validated(monkeypatch):
     # choose_path is consulted only where no path is forced, and the forced path ends with the block
-    import tlfsd_torch.quadratic.solver as solver
+    import tlfsd_torch.quadratic.solver.paths as paths
 
     calls = []
-    monkeypatch.setattr(solver, "choose_path", lambda m, N, B: calls.append((m, N, B)) or "lapack")
+    monkeypatch.setattr(paths, "choose_path", lambda m, N, B: calls.append((m, N, B)) or "lapack")
     Hb = random_band((2,), 10, 1, 3, seed=3)
     with force_path("cr"):
         banded_cholesky(Hb)
