@@ -5,8 +5,13 @@ the failed demonstrations were, the certified local minimiser of the same cost t
     The rows (repellers and radii, the bound of failed-only models) and :func:`clear`, which
     applies them to a batch of reproductions and reports what it did (:func:`clearance_info`).
 :mod:`.active_set`
-    The general batched solver (sequential convex steps, dual QPs on blocks of ``H^{-1}``), its
-    certificate (KKT and second-order conditions) and the implicit step that keeps it differentiable.
+    The general batched solver (sequential convex steps, dual QPs on blocks of ``H^{-1}``).
+:mod:`.rows`, :mod:`.inverse`, :mod:`.qp`
+    Its pieces: the rows and their values at a point, ``H^{-1}`` (dense or through a banded
+    factor), one QP step in its dual on a working set of rows.
+:mod:`.kkt`
+    The certificate (KKT and second-order conditions) and the implicit step that keeps the
+    solution differentiable.
 :mod:`.contact`
     The fast path for one repeller without a bound: primal-dual active-set Newton on the contacts.
 

@@ -14,13 +14,13 @@ contacts (``u`` the unit normal away from the repeller):
     ``z - x0_A - S (mu u(z)) / 2 = 0,   |z_t - m_t| - r_t = 0``,   ``S = (H^{-1})_{AA}``,
 
 solved by Newton's method (a dense solve in ``|A| (n + 1)`` unknowns per step,
-:func:`~tlfsd_torch.clearance.active_set.kkt_matrix`). The contact set starts at the deepest violation
+:func:`~tlfsd_torch.clearance.kkt.kkt_matrix`). The contact set starts at the deepest violation
 of every run of violated times of ``x0`` and changes by primal-dual active-set rules: where a
 multiplier is negative the most negative contact leaves; otherwise the deepest point of every run
 of violated times joins. It stops where every row holds and every multiplier is non-negative.
 
 The answer is certified exactly as the general solver's is
-(:func:`~tlfsd_torch.clearance.active_set.certificate`: KKT residuals and the second-order sufficient
+(:func:`~tlfsd_torch.clearance.kkt.certificate`: KKT residuals and the second-order sufficient
 condition: a strict local minimiser). Problems it does not certify (a Newton solve that fails, a
 contact set that keeps changing) are for the general solver,
 :func:`~tlfsd_torch.clearance.active_set.solve_clearance_qp`, which keeps feasible iterates and
@@ -38,17 +38,9 @@ import torch
 from torch import Tensor
 
 from ..errors import InputError
-from .active_set import (
-    ClearanceRows,
-    ClearanceSolution,
-    Inverse,
-    h_scale,
-    row_norm,
-    second_order_test,
-    stationarity,
-    take,
-    working_set,
-)
+from .inverse import Inverse
+from .kkt import h_scale, second_order_test, stationarity
+from .rows import ClearanceRows, ClearanceSolution, row_norm, take, working_set
 
 __all__ = ["solve_contacts", "applies"]
 
@@ -77,7 +69,7 @@ def _newton(z: Tensor, mu: Tensor, x0: Tensor, m: Tensor, r: Tensor, S: Tensor, 
     """Newton's method on the contact system (module docstring) at ``w`` contacts per problem.
 
     ``z, x0, m (R, w, n)``, ``mu, r (R, w)``, ``S (R, w, n, w, n)``, ``valid (R, w)``, ``L (R,)``.
-    The Jacobian is :func:`~tlfsd_torch.clearance.active_set.kkt_matrix`'s, assembled here from flat
+    The Jacobian is :func:`~tlfsd_torch.clearance.kkt.kkt_matrix`'s, assembled here from flat
     block-diagonal factors (fewer tensor operations: this loop is what one reproduction costs).
     Steps are shortened so that no contact point moves more than half its distance to the repeller.
     Returns ``(z, mu, ok)``, ``ok (R,)``: the residual fell below ``tol`` (relative to ``L``).
@@ -276,7 +268,7 @@ def _run(pb: _Problems, ct: _Contacts, live: Tensor, c: Tensor, max_changes: int
 
 
 def _certify(pb: _Problems, x: Tensor, ct: _Contacts, c: Tensor) -> tuple[Tensor, tuple[Tensor, ...], Tensor]:
-    """The general solver's certificate (:func:`~tlfsd_torch.clearance.active_set.certificate`) on the contact
+    """The general solver's certificate (:func:`~tlfsd_torch.clearance.kkt.certificate`) on the contact
     arrays: ``(converged, (stationarity, feasibility, complementarity, dual), second_order)``; ``c (R, T)``
     the rows' values at ``x``."""
     idx, valid = ct.idx, ct.valid
