@@ -65,16 +65,11 @@ from ..tlfsd.budget import affine
 from ..tlfsd.plan import treatment_of
 from ..tlfsd.problem import Problem
 from ..tlfsd.solve import Solution, reference_line
-from .active_set import (
-    BandedInverse,
-    ClearanceRows,
-    ClearanceSolution,
-    DenseInverse,
-    implicit_step,
-    row_norm,
-    solve_clearance_qp,
-)
+from .active_set import solve_clearance_qp
 from .contact import applies, solve_contacts
+from .inverse import BandedInverse, DenseInverse
+from .kkt import implicit_step
+from .rows import ClearanceRows, ClearanceSolution, row_norm
 
 __all__ = ["Cleared", "clearance_ramp", "bound_rows", "clearance_rows", "crossing_radii", "violation", "clear",
            "DENSE_MAX", "VIA_RAMP", "BENDING", "bending_band", "default_floor", "clearance_info"]
