@@ -1,4 +1,4 @@
-"""EM over per-set row chunks: :class:`ChunkedEM`, the large-data path of :func:`~tlfsd_torch.mixture.gmm.fit_gmm`.
+"""EM over per-set row chunks: :class:`ChunkedEM`, the large-data path of :func:`~tlfsd_torch.mixture.fit.fit_gmm`.
 
 Same mathematics as :class:`~tlfsd_torch.mixture.em.EM` (it overrides only where the sums over the
 samples are taken), with three savings that leave the results unchanged up to rounding:

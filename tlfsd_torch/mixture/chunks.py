@@ -1,4 +1,4 @@
-"""Row chunks of the EM data: how :func:`~tlfsd_torch.mixture.gmm.fit_gmm` bounds its memory.
+"""Row chunks of the EM data: how :func:`~tlfsd_torch.mixture.fit.fit_gmm` bounds its memory.
 
 EM and its initialisation only ever need sums over the samples (counts, first and second moments,
 log-likelihoods) of quantities that are computed sample by sample (distances, responsibilities).

@@ -1,4 +1,4 @@
-"""The batched EM loop of :func:`tlfsd_torch.mixture.gmm.fit_gmm`: :class:`EM`.
+"""The batched EM loop of :func:`tlfsd_torch.mixture.fit.fit_gmm`: :class:`EM`.
 
 EM runs in standardised (working) coordinates, so everything here is unitless: data ``Xs``
 (B, N, D), sample weights ``w`` (B, N) in units of samples, a regulariser ``reg`` (B,) added to the

@@ -1,4 +1,4 @@
-"""Where EM starts (internals of :func:`tlfsd_torch.mixture.gmm.fit_gmm`): hard assignment rules.
+"""Where EM starts (internals of :func:`tlfsd_torch.mixture.fit.fit_gmm`): hard assignment rules.
 
 A start is a *rule* that assigns every sample to components: hard (0/1, ties shared)
 responsibilities for ``G`` mixtures per data set with ``k_eff`` (B, G) active components each,

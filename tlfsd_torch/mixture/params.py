@@ -5,7 +5,7 @@ marks the real ones). Weights are unitless, means in data units, covariances in 
 log-likelihoods in nats (log of inverse data volume, summed over the weighted samples).
 :meth:`GMMParams.bic` / :meth:`GMMParams.aic` score the fit, :meth:`GMMParams.log_prob` and
 :meth:`GMMParams.predict_proba` evaluate it at new points. Produced by
-:func:`tlfsd_torch.mixture.gmm.fit_gmm`; conditioned by :func:`tlfsd_torch.mixture.gmr.gmr`.
+:func:`tlfsd_torch.mixture.fit.fit_gmm`; conditioned by :func:`tlfsd_torch.mixture.gmr.gmr`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every set ``i`` holds ``M_i`` demonstrations of ``T`` points in ``R^n`` (a tensor (M_i, T, n), data
 units), all sampled at the same phases ``t`` (T,). The set becomes one data set of ``M_i * T``
 samples ``(t_k, x_k)`` in ``R^{1 + n}``; the sets are padded to the largest with zero-weight rows
-and fitted in one batched EM (:func:`~tlfsd_torch.mixture.gmm.fit_gmm`), so the result for a set
+and fitted in one batched EM (:func:`~tlfsd_torch.mixture.fit.fit_gmm`), so the result for a set
 does not depend on the other sets or on their order. Large sets (more than a few thousand points)
 are visited in chunks, padding skipped: time linear and memory bounded in the number of points
 (``chunk_size``, :mod:`~tlfsd_torch.mixture.chunks`).
@@ -21,7 +21,7 @@ Regulariser
 ``isotropic=True``: ``reg_covar * diag(ref)`` with ``ref = [var_t, s2, ..., s2]``, ``var_t`` the
 weighted variance of the phase and ``s2`` the mean weighted variance of the spatial coordinates of
 the set: one variance for all spatial coordinates, so rotating the demonstrations rotates the
-mixture exactly. ``isotropic=False``: :func:`~tlfsd_torch.mixture.gmm.fit_gmm`'s relative
+mixture exactly. ``isotropic=False``: :func:`~tlfsd_torch.mixture.fit.fit_gmm`'s relative
 regulariser (``reg_covar * var_d`` per dimension).
 """
 
@@ -36,8 +36,9 @@ import torch
 from torch import Tensor
 
 from ..errors import DimensionMismatchError, InputError, NoDemonstrationsError
-from .gmm import fit_gmm, select_n_components
+from .fit import fit_gmm
 from .params import GMMParams
+from .selection import select_n_components
 
 __all__ = ["fit_trajectory_gmm", "trajectory_design", "isotropic_reference"]
 
@@ -149,14 +150,14 @@ def fit_trajectory_gmm(
         Samples one demonstration counts as (module docstring, "Sample weights").
     isotropic : bool
         Isotropic spatial regulariser reference (``True``) or the relative one of
-        :func:`~tlfsd_torch.mixture.gmm.fit_gmm`.
+        :func:`~tlfsd_torch.mixture.fit.fit_gmm`.
     sample_weight : sequence of Tensor, shape (M_i,), optional
         Per-demonstration weights of every set (default all 1).
     dtype : torch.dtype or None
-        Computation dtype of :func:`~tlfsd_torch.mixture.gmm.fit_gmm` (float64 by default;
+        Computation dtype of :func:`~tlfsd_torch.mixture.fit.fit_gmm` (float64 by default;
         ``None``: the dtype of the sets).
     **fit_kwargs
-        Further keyword arguments of :func:`~tlfsd_torch.mixture.gmm.fit_gmm` (``max_iter``,
+        Further keyword arguments of :func:`~tlfsd_torch.mixture.fit.fit_gmm` (``max_iter``,
         ``tol``, ``chunk_size``: ``"auto"`` by default, chunked for large sets, ...).
 
     Returns
