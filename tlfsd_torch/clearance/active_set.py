@@ -1,4 +1,4 @@
-"""A batched active-set SQP solver for the clearance problem (issue 13), in data units.
+"""A batched active-set SQP solver for the clearance problem, in data units.
 
 Problem (``R`` problems, batched)
 ---------------------------------

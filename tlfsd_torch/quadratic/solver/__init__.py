@@ -37,14 +37,6 @@ sweep vectorised over the problems ("seq", no autograd through ``Hb``: falls bac
 give the same ``ok``, solutions and log-determinants (tested); see :func:`choose_path` (and
 :func:`force_path` to pick one, e.g. in tests and benchmarks).
 
-Status of the optimisation (2 loaded cores, same-process ratios, threads=1 / default=2):
-batch 1000 x T=100 n=3 factor+solve 52 / 33 ms ("seq"; old path 171 / 97 ms, scipy loop 31 / 32 ms);
-T=10000 7.2 / 6.3 ms ("cr"; old 13.7 / 9.2); cached solve, batch 112 T=100 n=3 p=1 R=1 1.22 / 1.25 ms
-(old 1.83 / 1.42). Not yet reached: single T=100 factor+solve (~1.3 ms, "lapack" still fastest there)
-and a sub-millisecond cached solve for batches of ~100 (both are bound by per-op overhead: about
-16 torch calls per level; fusing the neighbour/interleave steps and the "seq" solve's allocations are
-the next steps).
-
 Not positive definite elements
 -------------------------------
 Where a batch element is not positive definite its failing pivot blocks are replaced by the
