@@ -19,10 +19,12 @@ $(STAMP): pyproject.toml $(addsuffix /pyproject.toml,$(PLUGINS))
 	$(PY) -m pip install -q -e ".[all]" $(addprefix -e ,$(PLUGINS))
 	@touch $(STAMP)
 
-# one torch thread: on small shared machines (2 cores) torch's default threading makes the suite
-# 10x slower and erratic; the tests check correctness, benchmarks measure speed
+# one torch thread per test process: on small shared machines (2 cores) torch's default threading
+# makes the suite 10x slower and erratic; the tests check correctness, benchmarks measure speed.
+# The tests run in one process per core (pytest-xdist; TEST_WORKERS=0 runs them in this process).
+TEST_WORKERS ?= auto
 test: $(STAMP)
-	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m pytest
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m pytest -n $(TEST_WORKERS) --dist worksteal
 
 demo: $(STAMP)
 	$(PY) -m tlfsd_torch demo
