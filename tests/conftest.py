@@ -47,3 +47,48 @@ def once_per_session(tmp_path_factory: pytest.TempPathFactory, name: str, produc
 def once(tmp_path_factory):
     """``once(name, produce) -> dict``: :func:`once_per_session` with this session's temporary folders."""
     return lambda name, produce: once_per_session(tmp_path_factory, name, produce)
+
+
+# a fresh interpreter imports the package step by step and prints, after each step, every module then loaded
+# (one JSON line per step: the steps before a failing one still count)
+IMPORT_STEPS = ("import tlfsd_torch", "from tlfsd_torch import TLFSD", "import tlfsd_torch.datasets, tlfsd_torch.cli")
+_IMPORT_STEPS_CODE = """
+import json, sys
+for step in {steps!r}:
+    exec(step)
+    print("@step", json.dumps([step, sorted(sys.modules)]), flush=True)
+"""
+
+
+class FreshImports:
+    """What a fresh interpreter had imported after each of :data:`IMPORT_STEPS` (done in that order)."""
+
+    def __init__(self, result: dict):
+        self.result = result
+
+    def modules_after(self, step: str) -> set[str]:
+        """``sys.modules`` after ``step`` (and the steps before it); fails, with the interpreter's stderr,
+        where the interpreter did not get that far."""
+        assert step in IMPORT_STEPS, step
+        steps = dict(self.result["steps"])
+        assert step in steps, (f"the fresh interpreter did not get past {step!r} (exit status "
+                               f"{self.result['returncode']}):\n{self.result['stderr'][-3000:]}")
+        return set(steps[step])
+
+
+@pytest.fixture(scope="session")
+def fresh_imports(once) -> FreshImports:
+    """:class:`FreshImports` of ONE fresh interpreter (environment inherited, run from the repository root),
+    for every test that checks what importing the package pulls in."""
+    import json
+    import os
+    import subprocess
+
+    def produce(_folder: Path) -> dict:
+        code = _IMPORT_STEPS_CODE.format(steps=IMPORT_STEPS)
+        r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1],
+                           env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=300)
+        steps = [json.loads(line.split(" ", 1)[1]) for line in r.stdout.splitlines() if line.startswith("@step ")]
+        return {"returncode": r.returncode, "stderr": r.stderr, "steps": steps}
+
+    return FreshImports(once("fresh_imports", produce))

@@ -9,8 +9,6 @@ imports under ``if TYPE_CHECKING:``: they never run, but a cycle they close is a
 from __future__ import annotations
 
 import ast
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -206,8 +204,8 @@ def test_core_imports_no_integration():
 
 
 @pytest.mark.parametrize("third_party", ["gymnasium", "lerobot", "pytorch_kinematics", "matplotlib"])
-def test_import_registers_and_imports_nothing_heavy(third_party):
-    code = (f"import sys, {NAME}; from {NAME} import TLFSD; "
-            f"assert {third_party!r} not in sys.modules, sorted(m for m in sys.modules if {third_party!r} in m)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
-    assert r.returncode == 0, r.stderr[-2000:]
+def test_import_registers_and_imports_nothing_heavy(fresh_imports, third_party):
+    # a fresh interpreter (conftest's fresh_imports, one for every such check) after
+    # ``import tlfsd_torch; from tlfsd_torch import TLFSD``
+    modules = fresh_imports.modules_after(f"from {NAME} import TLFSD")
+    assert third_party not in modules, sorted(m for m in modules if third_party in m)

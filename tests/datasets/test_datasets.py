@@ -413,8 +413,7 @@ def test_shipped_datasets_regenerate_bit_for_bit(tmp_path):
                 assert json.loads((tmp_path / name / f).read_text()) == json.loads((SHIPPED / name / f).read_text())
 
 
-def test_import_does_not_need_lerobot():
-    code = ("import sys, tlfsd_torch, tlfsd_torch.datasets, tlfsd_torch.cli; "
-            "assert 'lerobot' not in sys.modules, 'lerobot imported eagerly'")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr[-2000:]
+def test_import_does_not_need_lerobot(fresh_imports):
+    # a fresh interpreter (conftest's fresh_imports) after ``import tlfsd_torch, tlfsd_torch.datasets, tlfsd_torch.cli``
+    modules = fresh_imports.modules_after("import tlfsd_torch.datasets, tlfsd_torch.cli")
+    assert "lerobot" not in modules, "lerobot imported eagerly"

@@ -1,5 +1,6 @@
 """Gymnasium environments and scripted demonstrators (tlfsd_torch.envs)."""
 
+import json
 import os
 import subprocess
 import sys
@@ -29,32 +30,41 @@ def _ids():
     return ids
 
 
-def _fresh_python(code: str) -> subprocess.CompletedProcess:
-    """Run ``code`` in a new interpreter (nothing imported yet), from the repository root."""
+@pytest.fixture(scope="module")
+def gymnasium_first():
+    """ONE new interpreter (nothing imported yet), from the repository root: ``import gymnasium, tlfsd_torch``
+    and the ``tlfsd_torch/`` ids then registered (a JSON line), then Gymnasium's ``module:id`` form
+    (a second line). The package is imported before the ``gym.make`` as that make would import it (gymnasium
+    first, then the package, then its ``envs``); that ``envs`` was not imported until then is checked."""
     root = Path(__file__).resolve().parents[2]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    code = ("import json, sys, gymnasium, tlfsd_torch; "
+            "print(json.dumps([sorted(k for k in gymnasium.registry if k.startswith('tlfsd_torch/')), "
+            "'tlfsd_torch.envs' in sys.modules]), flush=True); "
+            "import gymnasium as gym; env = gym.make('tlfsd_torch.envs:tlfsd_torch/PointReach2D-v0'); "
+            "obs, _ = env.reset(seed=0); print(env.spec.id, obs['agent_pos'].shape, "
+            "gym.make('tlfsd_torch/PointReach3D-v0').spec.max_episode_steps)")
     return subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True,
                           timeout=300)
 
 
-def test_importing_the_package_registers_nothing():
+def test_importing_the_package_registers_nothing(fresh_imports, gymnasium_first):
     """``import tlfsd_torch`` has no side effect on gymnasium: it is not even imported, and registers no id."""
-    r = _fresh_python("import sys, tlfsd_torch; print('gymnasium' in sys.modules)")
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "False"
-    r = _fresh_python("import gymnasium, tlfsd_torch; "
-                      "print(sorted(k for k in gymnasium.registry if k.startswith('tlfsd_torch/')))")
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+    assert "gymnasium" not in fresh_imports.modules_after("import tlfsd_torch")  # a fresh interpreter's
+    r = gymnasium_first
+    lines = r.stdout.splitlines()
+    assert lines, r.stderr
+    registered, _ = json.loads(lines[0])
+    assert registered == []
 
 
-def test_make_in_a_fresh_process_without_importing_the_package():
+def test_make_in_a_fresh_process_without_importing_the_package(gymnasium_first):
     """Gymnasium's ``module:id`` form imports tlfsd_torch.envs, which registers the ids."""
-    r = _fresh_python("import gymnasium as gym; env = gym.make('tlfsd_torch.envs:tlfsd_torch/PointReach2D-v0'); "
-                      "obs, _ = env.reset(seed=0); print(env.spec.id, obs['agent_pos'].shape, "
-                      "gym.make('tlfsd_torch/PointReach3D-v0').spec.max_episode_steps)")
+    r = gymnasium_first
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["tlfsd_torch/PointReach2D-v0", "(2,)", str(te.HORIZON + te.HORIZON // 5)]
+    lines = r.stdout.splitlines()
+    assert json.loads(lines[0]) == [[], False]  # tlfsd_torch.envs not imported (nor any id) before the make
+    assert lines[1].split() == ["tlfsd_torch/PointReach2D-v0", "(2,)", str(te.HORIZON + te.HORIZON // 5)]
 
 
 def test_register_idempotent():
