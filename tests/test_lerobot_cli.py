@@ -39,7 +39,8 @@ PLUGINS = ("lerobot_env_tlfsd", "lerobot_policy_tlfsd")
 INSTALL = ("python -m pip install --no-build-isolation --no-deps -e plugins/lerobot_env_tlfsd "
            "-e plugins/lerobot_policy_tlfsd")
 ENV = {"OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}  # on top of os.environ, for every subprocess
-# the evaluations: (fit's --policy-env or None, lerobot-eval --env.type, episodes, seed)
+# the evaluations besides the demo's: (fit's --policy-env and evaluate_policy's env id, lerobot-eval
+# --env.type, episodes, seed)
 EVAL_2D = ("tlfsd_torch/PointReach2D-v0", "tlfsd_point_reach_2d", 12, 3)
 EVALS_3D_UR5E = {"tlfsd_point_reach_3d": ("tlfsd_torch/PointReach3D-v0", "tlfsd_point_reach_3d", 4, 7),
                  "tlfsd_ur5e_reach": ("tlfsd_torch/UR5eReach-v0", "tlfsd_ur5e_reach", 4, 7)}
@@ -112,7 +113,7 @@ def _eval_args(policy_dir: Path, out_dir: Path, env_type: str, n: int, seed: int
             f"--output_dir={out_dir}", "--policy.device=cpu", f"--seed={seed}"]
 
 
-def _export_scripted(gym_id: str, root: Path) -> str:
+def _export_scripted(gym_id: str, root: Path) -> Path:
     """Scripted demos of the env (6 around, 3 through, seed 0) exported as a LeRobot dataset under ``root``."""
     import gymnasium as gym
 
@@ -121,7 +122,7 @@ def _export_scripted(gym_id: str, root: Path) -> str:
 
     env = gym.make(gym_id)
     try:
-        return str(export_demonstrations(scripted_demonstrations(env, 6, 3, seed=0), root))
+        return Path(export_demonstrations(scripted_demonstrations(env, 6, 3, seed=0), root))
     finally:
         env.close()
 
@@ -152,17 +153,17 @@ def _produce(d: Path) -> dict:
             part = parts[key] = {"policy": str(d / key / "policy"), "eval": str(d / key / "eval"), "runs": []}
             dataset = DATASET
             if key != "2d":
-                root = d / key / "demos"
+                exported: list[Path] = []
 
-                def export(gym_id=gym_id, root=root) -> int:
-                    _export_scripted(gym_id, root)
+                def export(gym_id=gym_id, root=d / key / "demos", exported=exported) -> int:
+                    exported.append(_export_scripted(gym_id, root))
                     return 0
 
                 part["runs"].append(_in_process(f"{key}: export scripted demos", f"export of {gym_id}'s demos",
                                                 export))
                 if part["runs"][-1]["returncode"] != 0:
                     continue
-                dataset = root
+                (dataset,) = exported
             part["runs"].append(_fit_in_process(f"{key}: fit", _fit_args(dataset, d / key / "policy", gym_id)))
             if part["runs"][-1]["returncode"] == 0:
                 batch.append((key, Run(f"{key}: lerobot-eval", _eval_args(
