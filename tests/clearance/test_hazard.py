@@ -41,13 +41,13 @@ def test_defaults_rescue_and_certify(rescue_tasks, fitted):
         assert float(info["constraint_error"]) < 1e-9 * task.scale
 
 
-def test_weight_mode_is_the_old_path(rescue_tasks):
+def test_weight_mode_is_the_old_path(rescue_tasks, fitted):
     """``failure="weight"`` reports no clearance; the clearance only changes problems that violate it."""
     task = rescue_tasks[0]
     old = TLFSD(failure="weight").fit(task.successful, task.failed)
     X0, info0 = old.reproduce(task.constraints, return_info=True)
     assert info0["clearance"] is None
-    new = TLFSD().fit(task.successful, task.failed)
+    new = fitted[0]  # TLFSD().fit(task.successful, task.failed), only read here
     X1, info1 = new.reproduce(task.constraints, return_info=True)
     assert bool(info1["clearance"]["solved"]) and not torch.allclose(X0, X1)
     # far from the failed demos nothing is violated: bit for bit the old reproduction
@@ -94,14 +94,14 @@ def test_first_order_conditions_from_the_objective(rescue_tasks, fitted):
     assert int((mu > 0).sum()) > 0
 
 
-def test_equivariance(rescue_tasks):
+def test_equivariance(rescue_tasks, fitted):
     """Units, rotation and translation: the reproduction maps with the task (scale-free clearance)."""
     task = rescue_tasks[2]
     rng = np.random.default_rng(5)
     Q = random_rotation(rng, task.n)
     s, tr = 37.0, rng.normal(size=task.n) * 100
     moved = task.transformed(s, Q, tr)
-    X = _np(TLFSD().fit(task.successful, task.failed).reproduce(task.constraints))
+    X = _np(fitted[2].reproduce(task.constraints))  # TLFSD().fit(task.successful, task.failed)
     Y = _np(TLFSD().fit(moved.successful, moved.failed).reproduce(moved.constraints))
     np.testing.assert_allclose(Y, tr + s * X @ Q.T, rtol=0, atol=1e-6 * s * task.scale)
 
@@ -148,9 +148,13 @@ def test_failed_only_bounded_and_exact():
 
 
 def test_refine_doubles_the_floor():
-    """Each failed iteration doubles the clearance floor (at least 0.1 of the chord); the final model keeps it."""
+    """Each failed iteration doubles the clearance floor (at least 0.1 of the chord); the final model keeps it.
+
+    At ``n_points=40``: the floors do not depend on the resolution (0.4 after two doublings at 40 as at the
+    default 100), and a failed-only refine at 100 points takes ~40 s (three clearance solves, ~1 s at 40).
+    """
     lay = make_failed_only_suite(1, seed=11)[0]
-    model = TLFSD().fit(None, lay.failed)
+    model = TLFSD(n_points=40).fit(None, lay.failed)
     labels = iter([False, False, True])
     hist = model.refine(lay.constraints, lambda X: next(labels), max_iterations=3)
     assert hist.succeeded and hist.n_iterations == 3
