@@ -5,34 +5,28 @@ import struct
 
 import pytest
 import torch
+from shared_fits import ROUND_TRIP, ROUND_TRIP_IDS, round_trip_case
+from shared_fits import task as shared_task
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import InputError
 from tlfsd_torch.io import load_model, read_metadata, save_model
-from tlfsd_torch.tasks import make_task
 
 
 @pytest.fixture(scope="module")
 def task():
-    return make_task("multimodal", 5, n=2)
+    return shared_task("multimodal", 5, 2)  # make_task("multimodal", 5, n=2), shared: only read
 
 
-@pytest.mark.parametrize("kw,which", [({}, "both"), ({"coordinates": ("cartesian", "tangent", "laplacian"),
-                                                      "alpha": (0.1, 0.2, 0.7)}, "both"),
-                                      ({}, "successful"), ({}, "failed"),
-                                      ({"constraint_mode": "penalty", "budget": "tube"}, "both")])
-def test_round_trip_reproduces_exactly(task, tmp_path, kw, which):
-    succ = task.successful if which != "failed" else None
-    fail = task.failed if which != "successful" else None
-    m = TLFSD(n_points=40, **kw).fit(succ, fail)
+@pytest.mark.parametrize("case", range(len(ROUND_TRIP)), ids=ROUND_TRIP_IDS)
+def test_round_trip_reproduces_exactly(tmp_path, case):
+    c = round_trip_case(case)  # the fit on task(), shared with tests/tlfsd/test_buffers.py: only read here
+    m = c.model
     path = tmp_path / "model.safetensors"
     save_model(m, path, metadata={"dataset": "unit-test"})
     m2 = load_model(path)
-    start = torch.as_tensor(task.constraints[0], dtype=torch.float64)
-    starts = start + torch.linspace(-0.1, 0.1, 5, dtype=torch.float64)[:, None] * float(start.norm() + 1)
-    goal = task.constraints[max(task.constraints)]
-    X1, i1 = m.reproduce({0: starts, -1: goal}, return_info=True)
-    X2, i2 = m2.reproduce({0: starts, -1: goal}, return_info=True)
+    X1, i1 = c.X, c.info  # m.reproduce(c.cons, return_info=True)
+    X2, i2 = m2.reproduce(c.cons, return_info=True)
     assert torch.equal(X1, X2)
     assert torch.equal(i1["eta"], i2["eta"]) and torch.equal(i1["mode"], i2["mode"])
     assert m2.hyperparameters() == m.hyperparameters()

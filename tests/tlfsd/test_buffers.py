@@ -4,21 +4,20 @@ from __future__ import annotations
 
 import pytest
 import torch
+from shared_fits import ROUND_TRIP, ROUND_TRIP_IDS, round_trip_case
+from shared_fits import task as shared_task
 from torch import nn
 
 from tlfsd_torch import TLFSD
 from tlfsd_torch.errors import NotFittedError
-from tlfsd_torch.tasks import make_task
 
 ALL = ("cartesian", "tangent", "laplacian")
 T = 40
-SETTINGS = [({}, "both"), ({"coordinates": ALL, "alpha": (0.1, 0.2, 0.7)}, "both"), ({}, "successful"),
-            ({}, "failed"), ({"constraint_mode": "penalty", "budget": "tube"}, "both")]
 
 
 @pytest.fixture(scope="module")
 def task():
-    return make_task("multimodal", 5, n=2)
+    return shared_task("multimodal", 5, 2)  # make_task("multimodal", 5, n=2), shared: only read
 
 
 def _fit(task, kw, which="both"):
@@ -49,17 +48,18 @@ def test_state_is_in_buffers(task):
     assert not dict(TLFSD().named_buffers())  # nothing before fit
 
 
-@pytest.mark.parametrize("kw,which", SETTINGS)
-def test_state_dict_into_a_fresh_unfitted_model(task, kw, which):
-    m = _fit(task, kw, which)
-    cons = _cons(task)
-    m.reproduce(cons)
-    fresh = TLFSD(n_points=T, **kw)
+@pytest.mark.parametrize("case", range(len(ROUND_TRIP)), ids=ROUND_TRIP_IDS)
+def test_state_dict_into_a_fresh_unfitted_model(case):
+    c = round_trip_case(case)  # the fit on task(), shared with tests/test_io.py, reproduced (plan cache filled)
+    m = c.model
+    fresh = TLFSD(**c.kw)
     assert not fresh.is_fitted
     fresh.load_state_dict(m.state_dict())
     assert fresh.is_fitted and fresh.modes_ == m.modes_
     assert "mode_labels" in m.state_dict() and torch.equal(fresh.mode_labels_, m.mode_labels_)
-    _same(m, fresh, cons)
+    Xb, ib = fresh.reproduce(c.cons, return_info=True)  # _same(m, fresh, c.cons), m's side already computed
+    assert torch.equal(c.X, Xb)
+    assert torch.equal(c.info["eta"], ib["eta"]) and torch.equal(c.info["mode"], ib["mode"])
     for k, v in m.fitted_state().items():
         w = fresh.fitted_state()[k]
         assert torch.equal(v, w) or (v.isnan().all() and w.isnan().all()), k
