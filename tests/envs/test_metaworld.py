@@ -1,5 +1,6 @@
 """The MetaWorld adapter (tlfsd_torch.envs.metaworld): seeded layouts, labels, demos, plan following."""
 
+import functools
 import os
 
 import numpy as np
@@ -28,11 +29,23 @@ def reach_demos(reach):
     return mw.demonstrations(reach, n_successful=3, n_failed=3, seed=1000, demonstrator="expert")
 
 
+@pytest.fixture(scope="module")
+def push():
+    return mw.MetaWorldTask("push-wall-v3")
+
+
+@functools.cache
+def _replayer(name):
+    """The env replays run in: built once (a MetaWorldTask takes ~1.5 s: gym.make and MetaWorld's block of
+    layouts), never the one that recorded, reset to the episode's seed before each replay."""
+    return mw.MetaWorldTask(name)
+
+
 def _replay(name, seed, actions):
-    """Replay ``actions`` in a fresh env, judged independently of MetaWorldTask.step/wall_contact:
-    success from the env's info, wall contact by geom *names* of the wall's geoms and the table's, and
-    the geoms' own margins."""
-    task = mw.MetaWorldTask(name)
+    """Replay ``actions`` in another env than the recorder's (reset to ``seed``), judged independently of
+    MetaWorldTask.step/wall_contact: success from the env's info, wall contact by geom *names* of the
+    wall's geoms and the table's, and the geoms' own margins."""
+    task = _replayer(name)
     task.reset(seed)
     env = task.env
     m, d = env.model, env.data
@@ -109,7 +122,7 @@ def test_tlfsd_plan_reaches_the_goal(reach, reach_demos):
         np.testing.assert_allclose(policy.plan[-1], ep.goal + reach_demos.goal_offset(), atol=1e-9)
         assert ep.label, f"seed {seed}: success {ep.success}, contact {ep.wall_contact}"
         # independently: replay, and MetaWorld's tool centre (between the fingers) comes within 5 cm of the goal
-        fresh = mw.MetaWorldTask("reach-wall-v3")
+        fresh = _replayer("reach-wall-v3")
         fresh.reset(seed)
         near = []
         for a in ep.actions:
@@ -118,8 +131,8 @@ def test_tlfsd_plan_reaches_the_goal(reach, reach_demos):
         assert min(near) <= 0.05
 
 
-def test_push_via_points_and_gripper_profile():
-    task = mw.MetaWorldTask("push-wall-v3")
+def test_push_via_points_and_gripper_profile(push):
+    task = push
     demos = mw.demonstrations(task, n_successful=2, n_failed=1, seed=1000, demonstrator="expert")
     (p_hover, hover), (p_grasp, grasp) = demos.via_points(approach=())
     assert 0 < p_hover < p_grasp < 1
@@ -194,7 +207,7 @@ def test_follower_steers_at_the_plan_ahead_by_the_controllers_lag(reach, reach_d
     assert tracking_error(f) < 0.5 * tracking_error(mw.PlanFollower(model, reach_demos, lead=0))
 
 
-def test_route_controller_goes_round_either_end(reach):
+def test_route_controller_goes_round_either_end(reach, push):
     """A person round the low or the high end of the wall (reach), clear of it with a wide margin,
     into it with a negative one; the push route round the high end carries the puck past x = 0.22."""
     lo, hi = mw.WALL_BOX
@@ -204,7 +217,6 @@ def test_route_controller_goes_round_either_end(reach):
         band = ep.hand[(ep.hand[:, 1] > lo[1] - 0.01) & (ep.hand[:, 1] < hi[1] + 0.01)]
         assert ep.label and band.size and side(band[:, 0]).all()
         assert reach.run(mw.route_controller(reach, route, -0.03), low_goal, stall=None).wall_contact
-    push = mw.MetaWorldTask("push-wall-v3")
     ep = push.run(mw.route_controller(push, "high", 0.08), 1000)
     assert ep.label and ep.obj[ep.obj[:, 1] > lo[1], 0].max() > hi[0]
     with pytest.raises(InputError):
