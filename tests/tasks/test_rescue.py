@@ -200,8 +200,23 @@ def test_against_scipy_slsqp():
     def grad(v):
         return (2 * (Q @ full(v)) - 2 * q).reshape(T, n)[free].reshape(-1)
 
-    cons = [{"type": "ineq", "fun": lambda v, k=k, s=s: np.linalg.norm(full(v).reshape(T, n)[s] - M[k, s]) - R[k, s]}
-            for k in range(M.shape[0]) for s in np.nonzero(mask[k])[0]]
+    # every clearance ||Y_s - M_ks|| >= R_ks as one vector constraint, with its exact Jacobian (SLSQP's
+    # finite differences of each scalar constraint in every free coordinate took 90 % of this test's time)
+    ks, ss = np.nonzero(mask)
+    col = np.cumsum(free) - 1  # the row of v's (free points, n) layout holding time s
+    rows = np.arange(len(ks))
+
+    def clear(v):
+        return np.linalg.norm(full(v).reshape(T, n)[ss] - M[ks, ss], axis=-1) - R[ks, ss]
+
+    def clear_jac(v):
+        d = full(v).reshape(T, n)[ss] - M[ks, ss]
+        J = np.zeros((len(ks), free.sum(), n))
+        on = free[ss]  # a clearance at a pinned point does not depend on v
+        J[rows[on], col[ss[on]]] = (d / np.linalg.norm(d, axis=-1, keepdims=True))[on]
+        return J.reshape(len(ks), -1)
+
+    cons = [{"type": "ineq", "fun": clear, "jac": clear_jac}]
     v0 = y[free].reshape(-1)
     starts = [v0 + 1e-3 * np.random.default_rng(0).standard_normal(v0.shape),
               ((X0[0] - prob.origin[0]) / prob.length[0]).numpy()[free].reshape(-1)]
