@@ -52,16 +52,16 @@ def test_suite_is_reproducible_and_mixed():
     assert _same_task(t, make_task(t.kind, t.seed, t.n))
 
 
-@pytest.fixture(scope="module")
-def suites():
-    return {(kind, n): make_suite(50, seed=2024 + n, kinds=(kind,), dims=(n,)) for kind in KINDS for n in (2, 3)}
-
-
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("n", [2, 3])
-def test_sanity_properties(suites, kind, n):
+def test_sanity_properties(kind, n):
+    """Per task of a 50-task suite: demos, labels, ends, a witness; multimodal: the straight line crosses the
+    box and two successful demos pass it on clearly different sides; hazard: both variants, the follower
+    clips the box on most tasks, and (2D) the successful demos all pass it on one side."""
+    # each case builds its own 50 tasks (~6 s), so that pytest-xdist workers share the four suites out
+    suite = make_suite(50, seed=2024 + n, kinds=(kind,), dims=(n,))
     variants = set()
-    for task in suites[(kind, n)]:
+    for task in suite:
         assert task.kind == kind and task.n == n
         assert 2 <= len(task.successful) <= 4 and 1 <= len(task.failed) <= 3
         lengths = [D.shape[0] for D in task.successful + task.failed]
@@ -84,42 +84,40 @@ def test_sanity_properties(suites, kind, n):
             # the straight line between the constraints crosses the box
             line = np.linspace(task.start, task.goal, 100)
             assert not task.is_clear(line)
+            assert _sides_differ(task), (task.seed, n)
         else:
             variants.add(task.info["variant"])
+            # successful demos never touch the box (checked above), all on the same side of it
+            assert n != 2 or _one_side(task), task.seed
     if kind == "hazard":
         assert variants == {"a", "b"}
-        clip = np.mean([t.info["follower_clips"] for t in suites[(kind, n)]])
+        clip = np.mean([t.info["follower_clips"] for t in suite])
         assert clip > 0.6
 
 
-def test_multimodal_sides_differ():
-    """At least two successful demos pass the box on clearly different sides."""
-    for seed in range(10):
-        for n in (2, 3):
-            task = make_task("multimodal", seed, n)
-            a, b = task.successful[0][0], task.successful[0][-1]
-            e = (b - a) / np.linalg.norm(b - a)
-            dirs = []
-            for D in task.successful:
-                # direction of the demo's largest perpendicular offset from the chord A-B
-                v = (D - a) - np.outer((D - a) @ e, e)
-                k = np.argmax(np.linalg.norm(v, axis=1))
-                dirs.append(v[k] / np.linalg.norm(v[k]))
-            cos = np.array([[x @ y for y in dirs] for x in dirs])
-            assert cos.min() < np.cos(np.deg2rad(75)), (seed, n)
+def _sides_differ(task: Task) -> bool:
+    """At least two successful demos pass the box on clearly different sides (multimodal tasks)."""
+    a, b = task.successful[0][0], task.successful[0][-1]
+    e = (b - a) / np.linalg.norm(b - a)
+    dirs = []
+    for D in task.successful:
+        # direction of the demo's largest perpendicular offset from the chord A-B
+        v = (D - a) - np.outer((D - a) @ e, e)
+        k = np.argmax(np.linalg.norm(v, axis=1))
+        dirs.append(v[k] / np.linalg.norm(v[k]))
+    cos = np.array([[x @ y for y in dirs] for x in dirs])
+    return cos.min() < np.cos(np.deg2rad(75))
 
 
-def test_hazard_one_side():
-    """Hazard tasks: successful demos never touch the box, and all lie on the same side of it."""
-    for seed in range(10):
-        task = make_task("hazard", seed, 2)
-        c = task.obstacle.center
-        a, b = task.successful[0][0], task.successful[0][-1]
-        e = (b - a) / np.linalg.norm(b - a)
-        nrm = np.array([-e[1], e[0]])
-        # the side on which each demo passes: at its point nearest to the box centre
-        sides = [np.sign((D[np.argmin(np.linalg.norm(D - c, axis=1))] - c) @ nrm) for D in task.successful]
-        assert len(set(sides)) == 1
+def _one_side(task: Task) -> bool:
+    """2D hazard tasks: all successful demos lie on the same side of the box."""
+    c = task.obstacle.center
+    a, b = task.successful[0][0], task.successful[0][-1]
+    e = (b - a) / np.linalg.norm(b - a)
+    nrm = np.array([-e[1], e[0]])
+    # the side on which each demo passes: at its point nearest to the box centre
+    sides = [np.sign((D[np.argmin(np.linalg.norm(D - c, axis=1))] - c) @ nrm) for D in task.successful]
+    return len(set(sides)) == 1
 
 
 def test_variant_argument():
