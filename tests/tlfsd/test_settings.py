@@ -12,7 +12,7 @@ from tlfsd_torch.errors import InputError, RefitRequiredError
 from tlfsd_torch.tasks import make_task
 
 ALL = ("cartesian", "tangent", "laplacian")
-T = 40
+T = 20  # equal or not at any resolution; every case's change still matters at 20 points (checked below)
 
 # (field, base settings, changes): the base makes the change matter (checked below)
 CASES = [
