@@ -138,9 +138,13 @@ def test_matches_the_interior_point_reference(rescue_tasks, fitted):
 
 
 def test_failed_only_bounded_and_exact():
-    """Failed-only one-shot reproductions keep the bound (half the chord) and the constraints."""
+    """Failed-only one-shot reproductions keep the bound (half the chord) and the constraints.
+
+    At ``n_points=40`` (each layout's clearance is solved and certified as at the default 100, 3x faster);
+    the default resolution's failed-only reproduction is checked in test_crossing_balls_kept_clear_at_every_time.
+    """
     for lay in make_failed_only_suite(4, seed=3):
-        X, info = TLFSD().fit(None, lay.failed).reproduce(lay.constraints, return_info=True)
+        X, info = TLFSD(n_points=40).fit(None, lay.failed).reproduce(lay.constraints, return_info=True)
         ev = lay.evaluate(_np(X))
         assert ev["bounded"] and ev["constraints_met"], ev
         assert bool(info["clearance"]["certified"])
