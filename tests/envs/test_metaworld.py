@@ -36,8 +36,8 @@ def push():
 
 @functools.cache
 def _replayer(name):
-    """The env replays run in: built once (a MetaWorldTask takes ~1.5 s: gym.make and MetaWorld's block of
-    layouts), never the one that recorded, reset to the episode's seed before each replay."""
+    """The env replays (and the layouts test) run in: built once per name (a MetaWorldTask takes ~1.5 s:
+    gym.make and MetaWorld's block of layouts), never one that recorded, reset to the seed before each use."""
     return mw.MetaWorldTask(name)
 
 
@@ -83,7 +83,7 @@ def test_layouts_are_metaworlds(name):
 
     env = gym.make("Meta-World/MT1", env_name=name, seed=0)
     official = np.array([np.r_[o[4:7], o[36:39]] for o in (env.reset(seed=s)[0] for s in range(50))])
-    task = mw.MetaWorldTask(name)
+    task = _replayer(name)  # a task only reset here, as in the replays
     ours = np.array([np.r_[o[4:7], o[36:39]] for o in (task.reset(s) for s in range(100, 150))])
     lo, hi = official.min(0), official.max(0)
     span = hi - lo
