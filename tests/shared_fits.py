@@ -3,7 +3,7 @@
 Each builder is cached (``functools.cache``): built once per test process, so once per worker under
 pytest-xdist, whichever test asks first. What they return is shared: tests only read it. A test that
 changes a model (``configure``, a setting's property, ``set_crossings``, ``refine``, ``fit``, ``.to``,
-``load_state_dict``) takes its own copy with :func:`copy_of`.
+``load_state_dict``) builds its own, e.g. ``TLFSD(**kw)`` and ``load_state_dict`` of the shared one.
 """
 
 from __future__ import annotations
@@ -14,24 +14,15 @@ from types import SimpleNamespace
 import torch
 
 from tlfsd_torch import TLFSD
-from tlfsd_torch.config import TLFSDConfig
 from tlfsd_torch.tasks import Task, make_task
 
-__all__ = ["ROUND_TRIP", "copy_of", "round_trip_case", "task"]
+__all__ = ["ROUND_TRIP", "ROUND_TRIP_IDS", "round_trip_case", "task"]
 
 
 @cache
 def task(kind: str, seed: int, n: int = 2) -> Task:
     """``make_task(kind, seed, n=n)``, shared (do not modify)."""
     return make_task(kind, seed, n=n)
-
-
-def copy_of(model: TLFSD, **changes) -> TLFSD:
-    """A fresh model with ``model``'s hyperparameters (and ``changes``) and its fitted state: the test's own."""
-    config = {f: getattr(model.config, f) for f in TLFSDConfig.field_names()}
-    out = TLFSD(**{**config, **changes}, dtype=model.dtype, device=model.device)
-    out.load_state_dict(model.state_dict())
-    return out
 
 
 # The save/load and state_dict round trips (tests/test_io.py, tests/tlfsd/test_buffers.py): one fit per
