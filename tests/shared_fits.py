@@ -27,9 +27,9 @@ def task(kind: str, seed: int, n: int = 2) -> Task:
 
 # The save/load and state_dict round trips (tests/test_io.py, tests/tlfsd/test_buffers.py): one fit per
 # setting on make_task("multimodal", 5, n=2), reproduced from 5 starts around the task's start. The
-# failed-only model is at 20 points: its batched clearance solve takes ~15 s at 40 points (one of the 5
-# starts, the task's own, does not certify and runs the solver's 60 steps), ~2 s at 20; a round trip is
-# exact or not at any resolution.
+# failed-only model is at 20 points: its batched clearance solve takes 4 s at 40 points (15 s on a loaded
+# machine; one of the 5 starts, the task's own, does not certify and runs the solver's 60 steps), 2.5x
+# the loop over the starts, and about a sixth of that at 20; a round trip is exact or not at any resolution.
 ROUND_TRIP = [({"n_points": 40}, "both"),
               ({"n_points": 40, "coordinates": ("cartesian", "tangent", "laplacian"), "alpha": (0.1, 0.2, 0.7)},
                "both"),
