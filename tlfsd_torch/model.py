@@ -44,7 +44,7 @@ from .tlfsd.terms import weights_in_force
 __all__ = ["TLFSD", "Encoding", "COORDINATES", "PAPER_ALPHA"]
 
 
-# reads give the value in force (as before the config existed): alpha's weights, strict mode's eta and modes
+# reads give the value in force: alpha's weights, strict mode's eta and modes
 _IN_FORCE = {"alpha": "weights", "eta": "eta_limit", "modes": "mode_selection"}
 
 

@@ -1,7 +1,7 @@
 """Bounded mode discovery: a few candidate groups of successful demos, whatever their number.
 
-Why this replaces "every dendrogram node is a candidate": encoding ``2M - 1`` candidates (one GMM
-BIC sweep each) made fitting quadratic-plus in the number ``M`` of demos. Here the demos are
+Why not every dendrogram node as a candidate: encoding ``2M - 1`` candidates (one GMM BIC sweep
+each) would make fitting quadratic-plus in the number ``M`` of demos. Here the demos are
 clustered once and only the clusters of the top of the dendrogram are kept:
 
 1. **Distances.** ``D_ij = ||S_i - S_j||_F / sqrt(T)``: the RMS distance per point between two
@@ -24,9 +24,9 @@ clustered once and only the clusters of the top of the dendrogram are kept:
    more on the generated tasks. Silhouettes need clusters of at least two demos to be informative
    (a singleton scores 0 by convention), so fewer than three demos always give one mode.
 4. **Candidates**: the whole set first, then every cluster of the cuts ``k = 2 .. K`` that holds
-   at least ``max(1, ceil(min_fraction M))`` demos, deduplicated. For small ``M`` this keeps what
-   the old all-nodes search offered at the top of the tree (with two demos, each is a candidate of
-   its own); for large ``M`` it drops stray small groups and never exceeds ``2K - 1`` candidates.
+   at least ``max(1, ceil(min_fraction M))`` demos, deduplicated. For small ``M`` these are the
+   top nodes of the tree (with two demos, each is a candidate of its own); for large ``M`` it
+   drops stray small groups and never exceeds ``2K - 1`` candidates.
    The candidates do not depend on the chosen number of modes: the model's hazard-based selection
    decides among them, the partition only reports the structure.
 

@@ -5,8 +5,8 @@ conditioned on time averages such modes into an infeasible middle. With failed d
 and several successful ones, the candidate modes are the groups
 :func:`~tlfsd_torch.tlfsd.discovery.discover_modes` offers: the whole set first, then the clusters
 of the top cuts of an average-linkage dendrogram (at most ``2 max_modes - 1`` candidates whatever
-the number of demos; for ``M <= max_modes`` every node of the dendrogram, as the all-nodes search
-before it). Every candidate is solved in one batch and :func:`select_mode` keeps, per problem, the
+the number of demos; for ``M <= max_modes`` every node of the dendrogram). Every candidate is
+solved in one batch and :func:`select_mode` keeps, per problem, the
 largest one whose success-only solution keeps about as far from the *hazard* (the failed-demo
 points far from every successful demo) as the best.
 
