@@ -185,6 +185,11 @@ class PointMazeTask(TaskBase):
         self._ground = int(model.geom("ground").id)
         self.obs: np.ndarray | None = None
 
+    def set_cells(self, start_cell: Sequence[int], goal_cell: Sequence[int]) -> None:
+        """Start the next episodes in ``start_cell`` and aim them at ``goal_cell`` (free cells, ``(row, col)``)."""
+        self.start_cell = _free_cell(self.maze_map, start_cell, "start_cell")
+        self.goal_cell = _free_cell(self.maze_map, goal_cell, "goal_cell")
+
     # ------------------------------------------------------------------ geometry
     def cell_xy(self, cell: Sequence[int]) -> np.ndarray:
         """Centre of cell ``(row, col)`` in maze units ``(2,)``."""
