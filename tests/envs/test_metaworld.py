@@ -241,3 +241,27 @@ def test_crowd_demos_are_labelled_as_the_env_says(reach):
         demos.mode([7])
     with pytest.raises(InputError):
         mw.demonstrations(reach, demonstrator="crowd", margin=(0.1, 0.0))
+
+
+def test_follower_plays_the_nearest_demo_with_its_own_timing(push):
+    # the single-demo baseline: the follower reads the chosen demo as a one-demo mode and plans again
+    # with that demo's horizon, via phases and gripper profile; the plan meets every constraint exactly
+    from tlfsd_torch.baselines import NearestDemo
+
+    demos = mw.demonstrations(push, n_successful=3, n_failed=1, seed=1000, demonstrator="expert")
+    nearest = NearestDemo(100, resample="time").fit(demos.successful)
+    policy = mw.PlanFollower(nearest, demos)
+    obs = push.reset(0)
+    policy.reset(obs)
+    _, info = nearest.reproduce(policy.constraints(obs), return_info=True)
+    (j,) = info["mode_members"]
+    own = demos.mode([j])
+    assert policy.horizon == round(own.mean_steps())
+    np.testing.assert_allclose(policy.profile, own.gripper_profile())
+    for i, p in policy.constraints(obs).items():
+        np.testing.assert_array_equal(policy.plan[i], p)
+    # from a demo's own layout the plan is that demo (resampled), and the episode succeeds like it
+    e = demos.successful_episodes()[j]
+    policy.reset(push.reset(e.seed))
+    own_plan = nearest.demos[j].numpy()
+    assert np.abs(policy.plan - own_plan).max() < 0.02
