@@ -223,7 +223,7 @@ def run_task(name: str, demo_seed: int, args: argparse.Namespace, methods: list[
     tasks[name] = task
     setup_s = time.perf_counter() - t0
     if args.export is not None:
-        _export(name, demos, args.export / name / label.strip() if label else args.export / name)
+        _export(name, demos, args.export / name / str(demo_seed) if label else args.export / name)
     n_s = sum(demos.labels)
     details = {"demos": {"successful": n_s, "failed": len(demos) - n_s, "kinds": list(demos.kinds)},
                "setup_s": setup_s, "settings": settings, "methods": {}}
