@@ -225,7 +225,8 @@ def run_task(name: str, demo_seed: int, args: argparse.Namespace, methods: list[
     if args.export is not None:
         _export(name, demos, args.export / name / str(demo_seed) if label else args.export / name)
     n_s = sum(demos.labels)
-    details = {"demos": {"successful": n_s, "failed": len(demos) - n_s, "kinds": list(demos.kinds)},
+    details = {"demos": {"successful": n_s, "failed": len(demos) - n_s, "kinds": list(demos.kinds),
+                         "labels": [bool(v) for v in demos.labels]},
                "setup_s": setup_s, "settings": settings, "methods": {}}
     rates: dict[str, float] = {}
     for m in methods:

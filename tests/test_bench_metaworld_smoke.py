@@ -50,7 +50,9 @@ def test_bench_writes_task_method_rates(bench):
         assert all(0.0 <= v <= 1.0 for v in by_method.values())
     assert rates["pointmaze-umaze"]["straight"] == 0.0   # straight at the goal sticks on the U's wall
     d = json.loads(Path(bench["files"]["details"]).read_text())
-    assert d["reach-wall-v3"]["demos"] == {"successful": 3, "failed": 3, "kinds": d["reach-wall-v3"]["demos"]["kinds"]}
+    dm = d["reach-wall-v3"]["demos"]
+    assert dm == {"successful": 3, "failed": 3, "kinds": dm["kinds"], "labels": dm["labels"]}
+    assert sum(dm["labels"]) == 3 and len(dm["kinds"]) == 6
     assert "| reach-wall-v3 | 3 + 3 |" in r.stdout
 
 
