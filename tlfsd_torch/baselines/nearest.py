@@ -19,7 +19,9 @@ follower (:class:`~tlfsd_torch.envs.metaworld.PlanFollower`, :class:`~tlfsd_torc
 MazePlanFollower`) drives it as it drives TLFSD; ``reproduce(..., return_info=True)`` also gives
 ``info["mode_members"] = (j,)``, the chosen demo as a one-demo mode, so that MetaWorld's follower
 plays the plan with that demo's own timing (horizon, via phases, gripper profile) and plans
-again with it.
+again with it. The second plan's constraints (that demo's via phases and offsets) may make
+another demo the nearest where two are about equally near (1 of 20 push-wall episodes from the
+crowd at demo seed 4000): that demo is then warped and played with the first one's timing.
 """
 
 from __future__ import annotations
