@@ -1,6 +1,6 @@
 """Synthetic labelled-demonstration tasks with a hidden obstacle, and their success test (tests, benchmarks).
 
-Outside the core: nothing in the core imports this package. Two families of tasks, both
+Outside the core: nothing in the core imports this package. Three families of tasks, all
 generated with NumPy from a :class:`numpy.random.Generator` (float64, fully deterministic from a
 seed), in 2-D or 3-D, in any unit (the start-goal chord ``|AB|`` is the task's
 :attr:`Task.scale`, log-uniform from ``1e-2`` to ``1e3``), in a randomly rotated and translated
@@ -20,6 +20,12 @@ frame:
     at ``A`` displaced towards the hazard. A method that follows the successful demos only, from
     there, usually clips the hazard (the generator makes sure that the successful mean, blended
     linearly onto the new start and goal, does so in most tasks).
+``"near_miss"`` (:func:`make_near_miss_task`, :mod:`.near_miss`)
+    Near misses. The successful demos follow one route with a sharp bend (the apex of a narrow
+    bump, or the top of a steep ramp) and all pass a box on the inside of that bend with a small
+    clearance (1-3 % of ``|AB|``); the failed demos follow the same route a little too close and
+    clip it. A path that cuts the bend, as a strongly smoothed one does, clips the box. Not in
+    :data:`KINDS` (the default suite): ask for it by name (:data:`ALL_KINDS`).
 
 Every demonstration looks like a person's (mouse or kinesthetic, :mod:`.demos`): its own number
 of samples (60-200), a non-uniform speed along the path (a random monotone time warp blended with
@@ -39,7 +45,7 @@ be solved.
 
 Files: :mod:`.task` (:class:`Task`, :func:`chord_excursion`), :mod:`.demos` (human-like demos),
 :mod:`.build` (steps shared by the generators), :mod:`.multimodal`, :mod:`.hazard`,
-:mod:`.suite` (:func:`make_task`, :func:`make_suite`), :mod:`.plot` (:func:`plot_task`).
+:mod:`.near_miss`, :mod:`.suite` (:func:`make_task`, :func:`make_suite`), :mod:`.plot` (:func:`plot_task`).
 
 >>> from tlfsd_torch.tasks import make_task
 >>> task = make_task("hazard", seed=3, n=2)
@@ -50,16 +56,19 @@ True
 from ..geometry import Box, random_rotation
 from .hazard import make_hazard_task
 from .multimodal import make_multimodal_task
+from .near_miss import make_near_miss_task
 from .plot import plot_task
-from .suite import KINDS, make_suite, make_task
+from .suite import ALL_KINDS, KINDS, make_suite, make_task
 from .task import Task, chord_excursion
 
 __all__ = [
     "Box",
     "Task",
     "KINDS",
+    "ALL_KINDS",
     "make_multimodal_task",
     "make_hazard_task",
+    "make_near_miss_task",
     "make_task",
     "make_suite",
     "plot_task",

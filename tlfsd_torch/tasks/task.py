@@ -65,7 +65,7 @@ class Task:
     Parameters
     ----------
     kind : str
-        ``"multimodal"`` or ``"hazard"``.
+        ``"multimodal"``, ``"hazard"`` or ``"near_miss"`` (or another family's name).
     successful : list of ndarray, each shape (T_i, n)
         Successful demonstrations (2-4), each with its own length ``T_i`` (60-200), in the
         task's units.
