@@ -18,6 +18,7 @@ Examples
 
     python benchmarks/heldout.py --methods straight_line,nearest_successful --n 50
     python benchmarks/heldout.py --methods tlfsd,successful_only --plot /tmp/heldout_figs
+    python benchmarks/heldout.py --kinds near_miss --n 100 --seed 12345
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ if str(ROOT) not in sys.path:
 import torch  # noqa: E402
 
 from tlfsd_torch.preprocess import resample_arclength  # noqa: E402
-from tlfsd_torch.tasks import Task, make_suite, plot_task  # noqa: E402
+from tlfsd_torch.tasks import ALL_KINDS, Task, make_suite, plot_task  # noqa: E402
 
 Method = Callable[[Task], Any]
 
@@ -241,7 +242,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                    help=f"comma-separated names from: {', '.join(METHODS)}")
     p.add_argument("--n", type=int, default=100, help="tasks per family (default 100)")
     p.add_argument("--seed", type=int, default=12345, help="suite seed (default 12345)")
-    p.add_argument("--kinds", default="multimodal,hazard", help="families (default both)")
+    p.add_argument("--kinds", default="multimodal,hazard",
+                   help=f"comma-separated families from: {', '.join(ALL_KINDS)} (default multimodal,hazard)")
     p.add_argument("--dims", default="2,3", help="dimensions, used in turn (default 2,3)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "heldout.json"),
                    help="JSON output path")
