@@ -34,7 +34,7 @@ def test_sanity_per_task(suite):
     assert [t.n for t in suite] == [2, 3] * 5
     for task in suite:
         n, s = task.n, task.scale
-        assert task.kind == "near_miss" and task.info["variant"] in ("peak", "shoulder")
+        assert task.kind == "near_miss" and task.info["variant"] in ("centred", "skewed")
         assert 2 <= len(task.successful) <= 4 and 1 <= len(task.failed) <= 3
         assert all(60 <= D.shape[0] <= 200 and D.shape[1] == n and D.dtype == np.float64
                    for D in task.successful + task.failed)
@@ -57,12 +57,15 @@ def test_sanity_per_task(suite):
         assert np.all(task.obstacle.signed_distance(np.stack([task.start, task.goal])) > 0)
         # solvable: a reproduction as far from the box as the demos passes
         assert task.witness is not None and task.is_good(task.witness)
-        # the demos pass the box at the bend of their bump, well away from the chord
-        assert task.demo_excursion() > 0.15 * s
+        # the shortcut is blocked: the straight line between the constraints crosses the box
+        assert not task.is_clear(np.linspace(task.start, task.goal, 50))
+        # the demos pass the box at the apex of their bump: it lies just inside (within 10 %) their farthest points
+        assert task.demo_excursion() > 0.07 * s
         e = (task.goal - task.start) / np.linalg.norm(task.goal - task.start)
         for D in task.successful:
-            p = D[int(np.argmin(task.obstacle.signed_distance(D)))] - task.start
-            assert np.linalg.norm(p - (p @ e) * e) > 0.1 * s, task.seed
+            off = (D - task.start) - np.outer((D - task.start) @ e, e)
+            apex = D[int(np.argmax(np.linalg.norm(off, axis=1)))]
+            assert float(task.obstacle.signed_distance(apex)) < 0.1 * s, task.seed
 
 
 def test_reproducible_from_seed(suite):
@@ -89,9 +92,9 @@ def test_units_and_rotation():
 
 
 def test_arguments():
-    assert make_task("near_miss", 1, 2, variant="shoulder").info["variant"] == "shoulder"
-    t = make_task("near_miss", 1, 3, variant="peak", n_successful=4, n_failed=2, gap=(0.02, 0.02))
-    assert t.info["variant"] == "peak" and len(t.successful) == 4 and len(t.failed) == 2
+    assert make_task("near_miss", 1, 2, variant="skewed").info["variant"] == "skewed"
+    t = make_task("near_miss", 1, 3, variant="centred", n_successful=4, n_failed=2, gap=(0.02, 0.02))
+    assert t.info["variant"] == "centred" and len(t.successful) == 4 and len(t.failed) == 2
     assert t.info["gap"] == 0.02
     with pytest.raises(InputError):
         make_task("near_miss", 1, 2, variant="tent")

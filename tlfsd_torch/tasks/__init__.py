@@ -21,11 +21,11 @@ frame:
     there, usually clips the hazard (the generator makes sure that the successful mean, blended
     linearly onto the new start and goal, does so in most tasks).
 ``"near_miss"`` (:func:`make_near_miss_task`, :mod:`.near_miss`)
-    Near misses. The successful demos follow one route with a sharp bend (the apex of a narrow
-    bump, or the top of a steep ramp) and all pass a box on the inside of that bend with a small
-    clearance (1-3 % of ``|AB|``); the failed demos follow the same route a little too close and
-    clip it. A path that cuts the bend, as a strongly smoothed one does, clips the box. Not in
-    :data:`KINDS` (the default suite): ask for it by name (:data:`ALL_KINDS`).
+    Near misses. The successful demos follow one route, a narrow hop over a box that blocks the
+    straight line, and all pass it on the inside of the hop's sharp bend with a small clearance
+    (1-3 % of ``|AB|``), each at its own pace; the failed demos follow the same route a little too
+    close and clip it. A path that cuts the bend, as a strongly smoothed one does, clips the box.
+    Not in :data:`KINDS` (the default suite): ask for it by name (:data:`ALL_KINDS`).
 
 Every demonstration looks like a person's (mouse or kinesthetic, :mod:`.demos`): its own number
 of samples (60-200), a non-uniform speed along the path (a random monotone time warp blended with

@@ -1,23 +1,26 @@
-"""Family 3, ``"near_miss"``: every successful demo rounds a bend close to a hidden box; the failed ones clip it.
+"""Family 3, ``"near_miss"``: every successful demo rounds a sharp bend close to a hidden box; the failed ones clip it.
 
 Canonical construction (``|AB| = 1``): ``d`` is a unit direction perpendicular to the chord. The
-route is the chord plus one bump along ``d`` (amplitude 20-40 % of ``|AB|``). Variant ``"peak"``
-(probability 2/3): an arc (``k`` 8-16, apex at phase 0.35-0.65), one sharp bend at its apex.
-Variant ``"shoulder"``: a plateau with short ramps (5-12 % of the phase), a sharp bend at the top
-of each ramp. Every successful demo follows the route at its own pace (time warp, length, noise:
-:mod:`.demos`), with its own amplitude (within 6 %), bend phase (about 1.5 % of the phase) and, in
-3-D, direction (within 9 degrees of ``d``).
+route is the chord plus one narrow arc bump along ``d`` (amplitude 8-18 % of ``|AB|``, ``k``
+25-50: a hop over a small obstacle, with one sharp bend at its apex). Variant ``"centred"``: the
+apex at phase 0.38-0.62; variant ``"skewed"``: at 0.22-0.38 or 0.62-0.78 (one steep side, one
+gentle). Every successful demo follows the route at its own pace (time warp, length, noise:
+:mod:`.demos`), with its own amplitude (within 6 %), width (``k`` within 7 %), apex phase (about
+1.5 % of the phase) and, in 3-D, direction (within 9 degrees of ``d``).
 
 The bend is the point of the noise-free successful mean where the curvature is largest among
-those that turn towards the chord (phases 0.12-0.88). The box (sides 6-20 %) has one vertex
-pointing into the bend (its direction within 17 degrees of the mean's curvature, the twist about
-it random in 3-D) and sits on the inside of the bend, moved along the curvature direction to a
-gap of 1-3 % of ``|AB|`` (``gap``) from the nearest successful demo (bisection); the point of the
-mean nearest the box must lie within 8 % of ``|AB|`` of the bend. Each failed demo follows a
-successful demo's route moved towards the box just enough (bisection) that the noise-free path
-enters it by 0.6-1.5 % of ``|AB|``: with probability 0.7 by cutting the bend (a narrow arc,
-``k`` 20-60, along the bend's normal), otherwise by scaling the whole bump down. The novel start
-and goal are ``A`` and ``B`` within about 1 %.
+those that turn towards the chord (phases 0.12-0.88): the apex. The box (sides 8-20 %) has one
+vertex pointing into the bend (its direction within 17 degrees of the mean's curvature, the twist
+about it random in 3-D) and sits on the inside of the bend, moved along the curvature direction
+to a gap of 1-3 % of ``|AB|`` (``gap``) from the nearest successful demo (bisection). The point of
+the mean nearest the box must lie within 8 % of ``|AB|`` of the bend (the hop's sides rise at
+about 45 degrees, so the box's faces run nearly parallel to them and the closest approach may lie
+anywhere near the apex), and the straight line between the novel start and goal must cross the
+box (the shortcut is blocked). Each failed demo
+follows a successful demo's route moved towards the box just enough (bisection) that the
+noise-free path enters it by 0.6-1.5 % of ``|AB|``: with probability 0.7 by cutting the bend (an
+arc, ``k`` 20-60, along the bend's normal), otherwise by scaling the whole bump down. The novel
+start and goal are ``A`` and ``B`` within about 1 %.
 
 So a reproduction that stays as far from the box as the successful demos do clears it (the
 witness), but one that cuts the bend by more than the gap, as a taut (strongly smoothed) path
@@ -73,13 +76,17 @@ class _Bend:
     k: int  # its index in _S_GRID
     point: np.ndarray  # the mean's point there, shape (n,)
     normal: np.ndarray  # unit curvature direction (towards the inside of the bend)
+    radius: float  # radius of curvature there
+
+
+_VARIANTS = ("centred", "skewed")
 
 
 def make_near_miss_task(rng: np.random.Generator, n: int = 2, *, variant: str | None = None,
                         n_successful: int | None = None, n_failed: int | None = None,
                         scale: float | None = None, seed: int = -1, gap: tuple[float, float] = (0.01, 0.03),
                         max_tries: int = 300) -> Task:
-    """Every successful demo rounds a bend close to a hidden box; the failed demos clip it.
+    """Every successful demo rounds a sharp bend close to a hidden box; the failed demos clip it.
 
     Parameters
     ----------
@@ -87,9 +94,9 @@ def make_near_miss_task(rng: np.random.Generator, n: int = 2, *, variant: str | 
         Source of all randomness.
     n : {2, 3}
         Spatial dimension.
-    variant : {"peak", "shoulder"}, optional
-        The route's bump: an arc with one sharp bend at its apex, or a plateau with short ramps
-        (a sharp bend at the top of each). Default: ``"peak"`` with probability 2/3.
+    variant : {"centred", "skewed"}, optional
+        Where the apex of the route's bump lies: near the middle of the chord, or nearer one end
+        (one steep side). Default: either, with equal probability.
     n_successful, n_failed : int, optional
         Numbers of demos (defaults uniform in 2..4 and 1..3).
     scale : float, optional
@@ -105,20 +112,20 @@ def make_near_miss_task(rng: np.random.Generator, n: int = 2, *, variant: str | 
     Returns
     -------
     Task
-        ``kind="near_miss"``; ``info["variant"]`` is ``"peak"`` or ``"shoulder"``, ``info["gap"]``
+        ``kind="near_miss"``; ``info["variant"]`` is ``"centred"`` or ``"skewed"``, ``info["gap"]``
         the gap, ``info["rejected"]`` counts the rejected attempts by reason. The construction is
         in this module's docstring.
     """
     if n not in (2, 3):
         raise InputError(f"n must be 2 or 3, got {n}.")
-    if variant not in (None, "peak", "shoulder"):
-        raise InputError(f"variant must be 'peak', 'shoulder' or None, got {variant!r}.")
+    if variant is not None and variant not in _VARIANTS:
+        raise InputError(f"variant must be 'centred', 'skewed' or None, got {variant!r}.")
     lo, hi = (float(g) for g in gap)
     if not 0.0 < lo <= hi:
         raise InputError(f"gap must be a range (lo, hi) with 0 < lo <= hi, got {gap!r}.")
     rejected: Counter[str] = Counter()
     for attempt in range(max_tries):
-        var = ("peak" if rng.random() < 2.0 / 3.0 else "shoulder") if variant is None else variant
+        var = _VARIANTS[int(rng.random() < 0.5)] if variant is None else variant
         ns = int(rng.integers(2, 5)) if n_successful is None else int(n_successful)
         nf = int(rng.integers(1, 4)) if n_failed is None else int(n_failed)
         task = _attempt(rng, n, var, ns, nf, (lo, hi), scale, seed, attempt, rejected)
@@ -145,6 +152,9 @@ def _attempt(rng: np.random.Generator, n: int, var: str, ns: int, nf: int, gap: 
     if box.signed_distance(start) < 0.04 or box.signed_distance(goal) < 0.04:
         rejected["ends_near_box"] += 1
         return None
+    if not box.segment_intersects(start, goal)[0]:
+        rejected["line_misses"] += 1
+        return None
     fail = draw_all(range(nf), 20, lambda _: _failed_demo(rng, box, route, bend))
     if fail is None:
         rejected["failed_demos"] += 1
@@ -154,6 +164,7 @@ def _attempt(rng: np.random.Generator, n: int, var: str, ns: int, nf: int, gap: 
         "variant": var,
         "box_sides": (2 * box.half_extents).tolist(),
         "bend_phase": float(_S_GRID[bend.k]),
+        "bend_radius": float(bend.radius),
         "gap": float(g),
         "successful_amplitude": float(route.amp),
         "noise": float(route.sigma),
@@ -167,20 +178,14 @@ def _route(rng: np.random.Generator, n: int, var: str, ns: int) -> _Route:
     A, B = np.zeros(n), np.eye(n)[0]
     d = perpendicular(rng, n)
     sigma = rng.uniform(0.004, 0.012)
-    amp = rng.uniform(0.2, 0.4)
-    if var == "peak":
-        c, k = rng.uniform(0.35, 0.65), rng.uniform(8.0, 16.0)
-    else:
-        s1, r1 = rng.uniform(0.08, 0.25), rng.uniform(0.05, 0.12)
-        s4, r2 = rng.uniform(0.75, 0.92), rng.uniform(0.05, 0.12)
+    amp = rng.uniform(0.08, 0.18)
+    c = rng.uniform(0.38, 0.62) if var == "centred" else rng.uniform(0.22, 0.38)
+    if var == "skewed" and rng.random() < 0.5:
+        c = 1.0 - c
+    k = rng.uniform(25.0, 50.0)
     succ, paths = [], []
     for _ in range(ns):
-        if var == "peak":
-            prm = {"shape": "arc", "c": float(c + rng.normal(0.0, 0.015)), "k": float(k * rng.uniform(0.93, 1.07))}
-        else:
-            j = rng.normal(0.0, 0.01, 2)
-            prm = {"shape": "plateau", "s1": float(s1 + j[0]), "r1": float(r1), "s4": float(s4 + j[1]),
-                   "r2": float(r2)}
+        prm = {"shape": "arc", "c": float(c + rng.normal(0.0, 0.015)), "k": float(k * rng.uniform(0.93, 1.07))}
         ds = rotate_about_e1(d, rng.uniform(-0.15, 0.15)) if n == 3 else d
         a0, b0 = noisy_ends(rng, A, B)
         path = DemoPath(a0, b0, [(prm, amp * rng.uniform(0.94, 1.06) * ds)])
@@ -208,14 +213,14 @@ def _bend(mean_path: np.ndarray, d: np.ndarray) -> _Bend | None:
     if not np.any(ok):
         return None
     k = int(np.argmax(np.where(ok, mag, -np.inf)))
-    return _Bend(k, X[k], kap[k] / mag[k])
+    return _Bend(k, X[k], kap[k] / mag[k], float(1.0 / mag[k]))
 
 
 def _hazard_box(rng: np.random.Generator, route: _Route, mean_path: np.ndarray, bend: _Bend,
                 gap: tuple[float, float], rejected: Counter[str]) -> tuple[Box, float] | None:
     """The box on the inside of the bend, a gap ``g`` from the nearest successful demo (bisection); ``(box, g)``."""
     n = route.d.shape[0]
-    half, R = _vertex_into_bend(rng, bend.normal, *random_box(rng, n, 0.06, 0.2))
+    half, R = _vertex_into_bend(rng, bend.normal, *random_box(rng, n, 0.08, 0.2))
     g = rng.uniform(*gap)
 
     def clearance(t: float) -> float:
