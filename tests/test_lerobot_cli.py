@@ -101,9 +101,9 @@ def _fit_in_process(name: str, args: list[str]) -> dict:
                        lambda: cli.main(args))
 
 
-def _fit_args(dataset: Path, policy_dir: Path, policy_env: str | None) -> list[str]:
+def _fit_args(dataset: Path, policy_dir: Path, policy_env: str | None, *extra: str) -> list[str]:
     env = ["--policy-env", policy_env] if policy_env else []
-    return ["fit", "--dataset", str(dataset), "--n-points", "51", "--policy-out", str(policy_dir), *env,
+    return ["fit", "--dataset", str(dataset), "--n-points", "51", "--policy-out", str(policy_dir), *env, *extra,
             "--no-progress"]
 
 
@@ -164,7 +164,10 @@ def _produce(d: Path) -> dict:
                 if part["runs"][-1]["returncode"] != 0:
                     continue
                 (dataset,) = exported
-            part["runs"].append(_fit_in_process(f"{key}: fit", _fit_args(dataset, d / key / "policy", gym_id)))
+            # 2-D: a fixed smoothness, at which the dataset's layout and the env's differ enough that both
+            # outcomes occur (the episode-by-episode match below then means something)
+            extra = ("--smoothness", "0.01") if key == "2d" else ()
+            part["runs"].append(_fit_in_process(f"{key}: fit", _fit_args(dataset, d / key / "policy", gym_id, *extra)))
             if part["runs"][-1]["returncode"] == 0:
                 batch.append((key, Run(f"{key}: lerobot-eval", _eval_args(
                     d / key / "policy", d / key / "eval", env_type, n, seed), entry_point="lerobot-eval")))

@@ -143,9 +143,11 @@ def _scores(X, S, F):
 
 def test_fig6_multicoordinate_beats_cartesian_and_tuning_beats_paper_alpha(fig6):
     d, S, F = fig6
-    cart = TLFSD(resample="time").fit(S, F)
+    # the paper's comparison, of the coordinates alone: one quadratic per set (with modes, the set-aside of
+    # candidates beside a failure, tlfsd.modes.failure_side, lets the two models run through different subsets)
+    cart = TLFSD(resample="time", modes="none").fit(S, F)
     Xc, ic = cart.reproduce(d.constraints, return_info=True)
-    mc = TLFSD(resample="time", coordinates=ALL, alpha=(0.001, 0.009, 0.99)).fit(S, F)
+    mc = TLFSD(resample="time", coordinates=ALL, alpha=(0.001, 0.009, 0.99), modes="none").fit(S, F)
     Xm, im = mc.reproduce(d.constraints, return_info=True)
     assert float(ic["constraint_error"]) < 1e-9 and float(im["constraint_error"]) < 1e-9
     crv_c, tan_c, fd_c = _scores(Xc, S, F)

@@ -130,12 +130,16 @@ def _n_components(text: str) -> int | str:
     return "bic" if text == "bic" else int(text)
 
 
+def _smoothness(text: str) -> float | str:
+    return "auto" if text == "auto" else float(text)
+
+
 # the model settings that ``fit`` exposes: name -> (argparse type, help); the defaults (and the
 # choices of the string settings) are TLFSDConfig's, so they cannot drift from the library's
 _FIT_SETTINGS: dict[str, tuple[Callable[[str], Any] | None, str]] = {
     "n_points": (int, "points per reproduction"),
     "n_components": (_n_components, "GMM components, or bic"),
-    "smoothness": (float, "scale-free smoothness"),
+    "smoothness": (_smoothness, "scale-free smoothness, or auto (chosen from the demos per mode)"),
     "failure_strength": (float, "fix eta = f * eta* (0 <= f < 1); default: the divergence budget chooses eta"),
     "divergence_budget": (float, "trust-region budget"),
     "resample": (None, "how demonstrations are resampled to n_points"),

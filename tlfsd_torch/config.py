@@ -119,8 +119,10 @@ class TLFSDConfig:
     covariance : {"moment", "paper"}
         GMR covariance: law of total variance, or the paper's ``sum beta_k^2 C_k``.
     resample : {"arclength", "time"} or callable ``(Tensor (T_i, n), int) -> Tensor (T, n)``
-    smoothness : float
-        Scale-free elastic weight (> 0): ``lambda = smoothness (T - 1)^2 / s2``.
+    smoothness : float or "auto"
+        Scale-free elastic weight (> 0): ``lambda = smoothness (T - 1)^2 / s2``. ``"auto"``: per
+        successful mode, the largest of ``0.01 * 2^-k`` (``k = 0..6``) whose success-only
+        reproductions stay in the demonstrated tube (:mod:`tlfsd_torch.tlfsd.smoothing`).
     lam : float, optional
         A raw paper ``lambda`` (overrides ``smoothness``).
     eta : float, optional
@@ -162,8 +164,8 @@ class TLFSDConfig:
         (a start among the failed demos can leave them).
     bound : float, optional
         Keep every point within ``bound`` times the chord of the chord segment (a prism inside
-        that capsule; ``None``: 0.5 for failed-only models, none with successful demos; ``inf``:
-        none).
+        that capsule; ``None``: 0.5 for failed-only models, and with successful demos 1.15 times
+        their largest excursion from their own chord, over the chord; ``inf``: none).
     """
 
     n_components: int | Literal["bic"] = "bic"
@@ -171,7 +173,7 @@ class TLFSDConfig:
     k_range: tuple[int, int] = (1, 8)
     covariance: CovarianceKind = "moment"
     resample: ResampleKind | Callable = "arclength"
-    smoothness: float = 0.01
+    smoothness: float | Literal["auto"] = "auto"
     lam: float | None = None
     eta: float | None = None
     failure_strength: float | None = None
@@ -243,7 +245,10 @@ class TLFSDConfig:
 
     def _check_solve(self) -> None:
         if self.lam is None:
-            _finite("smoothness", self.smoothness, positive=True)
+            if isinstance(self.smoothness, str):
+                _choice("smoothness (a positive number or)", self.smoothness, ("auto",))
+            else:
+                _finite("smoothness", self.smoothness, positive=True)
         else:
             _finite("lam", self.lam)
         _finite("eta", self.eta, allow_none=True)

@@ -84,10 +84,14 @@ class TLFSD(FittedModule):
         GMR covariance: law of total variance, or the paper's ``sum beta_k^2 C_k``.
     resample : {"arclength", "time"} or callable
         How demonstrations of different lengths are brought to ``n_points``.
-    smoothness : float
+    smoothness : float or "auto"
         Scale-free elastic weight: ``lambda = smoothness (T - 1)^2 / s2`` with ``s2`` the mean
         per-coordinate GMR variance of the mode, so results do not depend on units or ``T``.
         0.01 lets a displaced start return to the demonstrated path over about 10% of the motion.
+        ``"auto"`` (default): per mode, the largest of ``0.01 * 2^-k`` (``k = 0..6``) at which the
+        mode's success-only reproductions from its demos' own ends stay inside the tube that
+        holds every demo, so a plan is never pulled tauter than the demos
+        (:mod:`tlfsd_torch.tlfsd.smoothing`); ``info["smoothness"]`` gives the ``lambda`` used.
     lam : float, optional
         A raw paper ``lambda`` (overrides ``smoothness``; then results depend on units and ``T``).
     eta : float, optional
@@ -130,7 +134,7 @@ class TLFSD(FittedModule):
 
     def __init__(self, n_components: int | Literal["bic"] = "bic", n_points: int = 100, *,
                  k_range: tuple[int, int] = (1, 8), covariance: str = "moment", resample: Any = "arclength",
-                 smoothness: float = 0.01, lam: float | None = None, eta: float | None = None,
+                 smoothness: float | Literal["auto"] = "auto", lam: float | None = None, eta: float | None = None,
                  failure_strength: float | None = None, divergence_budget: float = 0.5, budget: str = "trust",
                  strict: bool = False, constraint_mode: str = "exact", penalty: float = 1e6, modes: str = "auto",
                  reg_covar: float = 1e-4, coordinates: Any = ("cartesian",), alpha: Any = None,

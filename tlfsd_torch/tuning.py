@@ -28,6 +28,7 @@ from .metrics import curvature_difference
 from .model import TLFSD
 from .quadratic.coordinates import COORDINATES, coordinate_stencil
 from .quadratic.objective import stencil_apply
+from .tlfsd.terms import mode_smoothness
 
 __all__ = ["TuningResult", "tune", "similarity_loss", "coordinate_distances", "failed_distance", "crv_to_set"]
 
@@ -159,7 +160,10 @@ class _Unconstrained:
         self.params = tuple(params)
         self.with_alpha = with_alpha or "alpha" in params  # an explicit init_alpha is passed on even untuned
         self.alpha = torch.log(a0 / a0.sum()).clone().requires_grad_("alpha" in params)
-        self.smoothness = torch.tensor(math.log(model.smoothness), dtype=dt, device=dev)
+        s0 = model.smoothness
+        if isinstance(s0, str):  # "auto": start from the whole set's choice (one smoothness is tuned for all modes)
+            s0 = mode_smoothness(model.problem())[0]
+        self.smoothness = torch.tensor(math.log(s0), dtype=dt, device=dev)
         self.smoothness.requires_grad_("smoothness" in params)
         fs0 = model.failure_strength if model.failure_strength is not None else 0.5
         fs0 = min(max(fs0 / 0.99, 1e-4), 1 - 1e-4)

@@ -81,7 +81,7 @@ def test_constraint_value_gradients_match_central_differences(task):
     goal = torch.as_tensor(task.constraints[max(task.constraints)], dtype=torch.float64)
     r = torch.randn(30, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
     for direct in (False, True):
-        kw = {"smoothness": torch.tensor(m.smoothness, dtype=torch.float64)} if direct else {}
+        kw = {"smoothness": torch.tensor(0.004, dtype=torch.float64)} if direct else {}
         s = start.clone().requires_grad_(True)
         (g,) = torch.autograd.grad((m.reproduce({0: s, -1: goal}, **kw) * r).sum(), s)
         fd = central(lambda v, kw=kw: float((m.reproduce({0: v, -1: goal}, **kw) * r).sum()), start)

@@ -4,7 +4,17 @@
 import numpy as np
 import torch
 
-from tlfsd_torch.tlfsd.modes import AMONG_DEMOS, AMONG_DEMOS_MAX, among_demos, demo_cover, select_mode
+from tlfsd_torch.tlfsd.modes import (
+    AMONG_DEMOS,
+    AMONG_DEMOS_MAX,
+    FAILURE_SIDE,
+    FAILURE_SIDE_MAX,
+    among_demos,
+    demo_cover,
+    failure_side,
+    phase_distances,
+    select_mode,
+)
 
 
 def _direct_q10(X, S, d_h):
@@ -94,3 +104,50 @@ def _choose_with(S, members, hazard, demos):
     BK = torch.zeros(*B0.shape, 2, dtype=S.dtype)
     sizes = torch.tensor([len(m) for m in members])
     return int(select_mode(B0, BK, torch.zeros(1, 2, dtype=S.dtype), hazard, sizes, demos)[0])
+
+
+def _direct_failure_side(X, S, F):
+    """By loops in numpy: at more than 10% of the phases a failed demo 2x nearer than every successful one."""
+    X, S, F = X.numpy(), S.numpy(), F.numpy()
+    out = []
+    for r in range(X.shape[1]):
+        hits = 0
+        for k in range(X.shape[0]):
+            d_s = min(np.linalg.norm(X[k, r] - S[m, k]) for m in range(S.shape[0]))
+            d_f = min(np.linalg.norm(X[k, r] - F[m, k]) for m in range(F.shape[0]))
+            hits += 2 * d_f < d_s
+        out.append(hits / X.shape[0] > 0.1)
+    return np.array(out)
+
+
+def test_failure_side_equals_a_direct_loop():
+    g = torch.Generator().manual_seed(4)
+    X = torch.randn(20, 40, 3, generator=g, dtype=torch.float64)
+    S = torch.randn(5, 20, 3, generator=g, dtype=torch.float64)
+    F = torch.randn(3, 20, 3, generator=g, dtype=torch.float64) * 1.5
+    got = failure_side(phase_distances(X, S), phase_distances(X, F)).numpy()
+    want = _direct_failure_side(X, S, F)
+    np.testing.assert_array_equal(got, want)
+    assert 0 < want.sum() < 40  # both outcomes occur
+    assert FAILURE_SIDE > 1 and 0 < FAILURE_SIDE_MAX < 1
+
+
+def test_whole_set_beside_a_near_miss_is_set_aside():
+    # three people round one side of a wall's end (height 1.0-1.1), two round the other (-1.0):
+    # the whole set's mean runs at about 0.2, right where a failed demo took the first route too
+    # close (0.25); the hazard (a failed demo straight through, far from everyone) cannot see it
+    S = _lines([1.0, 1.05, 1.1, -1.0, -1.05])
+    members = [(0, 1, 2, 3, 4), (0, 1, 2), (3, 4), (0,), (1,), (2,), (3,), (4,)]
+    hazard = torch.tensor([[0.2, -3.0], [0.5, -3.0], [0.8, -3.0]], dtype=torch.float64)
+    B0 = torch.stack([S[list(m)].mean(0) for m in members])
+    BK = torch.zeros(*B0.shape, 2, dtype=S.dtype)
+    sizes = torch.tensor([len(m) for m in members])
+    cv = torch.zeros(1, 2, dtype=S.dtype)
+    assert int(select_mode(B0, BK, cv, hazard, sizes, S)[0]) == 0  # without the failed demos: the whole set
+    F = _lines([0.25, -3.0])
+    chosen = int(select_mode(B0, BK, cv, hazard, sizes, S, F)[0])
+    assert chosen == 1  # the larger way round, clear of the near miss
+    # unitless and free of the origin
+    assert int(select_mode(B0 * 1e3 + 7, BK, cv, hazard * 1e3 + 7, sizes, S * 1e3 + 7, F * 1e3 + 7)[0]) == 1
+    # failed demos far from every candidate change nothing
+    assert int(select_mode(B0, BK, cv, hazard, sizes, S, _lines([-3.0, 3.0]))[0]) == 0

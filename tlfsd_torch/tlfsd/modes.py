@@ -26,8 +26,8 @@ from torch import Tensor
 from .discovery import ModePartition, discover_modes
 
 __all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
-           "among_demos", "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS",
-           "AMONG_DEMOS_MAX"]
+           "among_demos", "phase_distances", "failure_side", "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS",
+           "DISTANCE_BLOCK", "AMONG_DEMOS", "AMONG_DEMOS_MAX", "FAILURE_SIDE", "FAILURE_SIDE_MAX"]
 
 # a spatial subsample of the hazard is enough for the mode score
 HAZARD_POINTS = 24
@@ -37,6 +37,10 @@ HAZARD_PAIRS = 1 << 25
 DISTANCE_BLOCK = 1 << 22
 # the whole set is kept where its solution is this many times nearer a demo than the hazard (select_mode)
 AMONG_DEMOS = 2.0
+# a candidate runs on the failure side where, at more than FAILURE_SIDE_MAX of the phases, a failed demo
+# is FAILURE_SIDE times nearer than every successful one (same phase; select_mode)
+FAILURE_SIDE = 2.0
+FAILURE_SIDE_MAX = 0.1
 # demos that test compares with at most (a farthest-point cover of the set): reproduce stays independent of M
 AMONG_DEMOS_MAX = 64
 
@@ -159,7 +163,7 @@ def hazard_points(S: Tensor, F: Tensor, max_pairs: int = HAZARD_PAIRS, block: in
 
 
 def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_size: Tensor,
-                successful: Tensor | None = None) -> Tensor:
+                successful: Tensor | None = None, failed: Tensor | None = None) -> Tensor:
     """Among candidate modes, the one whose success-only solution keeps farthest from the hazard.
 
     Parameters
@@ -176,12 +180,23 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
         ``(M', T, n)`` the resampled successful demos (candidate 0 is all of them), or a cover of
         them (:func:`demo_cover`, what the model passes: the cost then does not depend on ``M``).
         Given, the whole set is kept wherever its solution runs where the demos went (below).
+    failed : Tensor, optional
+        ``(N', T, n)`` the resampled failed demos (or a cover of them); with ``successful``,
+        candidates that run on the failure side (:func:`failure_side`) are set aside (below).
 
     Returns
     -------
     Tensor
         ``(R,)`` long: the chosen candidate.
 
+        0. *Not beside a failure.* A candidate whose solution runs on the failure side
+           (:func:`failure_side`: nearer a failed demo than every successful one at the same
+           phase, by 2x at more than 10% of the phases) is set aside where some candidate does
+           not; then the rules below choose among the others. Why: the hazard points hold only
+           the failed points far from every successful demo, so a failed demo that took a
+           successful route a little too close (a near miss: MetaWorld's crowd pushing the puck
+           round a wall's end) is invisible to them, and the whole set's mean, running between
+           two ways round, passed right beside it.
         1. *The whole set where it runs among the demos.* At (a subsample of) the phases, the
            whole set's solution is compared with the nearest successful demo *at the same phase*
            (``d_s``) and the nearest hazard point (``d_h``); where ``d_h >= 2 d_s`` at 90% of
@@ -212,17 +227,26 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     d2 = torch.addmm((hz * hz).sum(-1)[None], X, hz.T, alpha=-2.0)  # |h|^2 - 2 x.h
     d = (d2.amin(-1) + (X * X).sum(-1)).clamp(min=0).sqrt().reshape(C, Ts, R)
     score = d.quantile(0.1, dim=1)  # (C, R)
-    best = score.amax(0, keepdim=True)
-    near = score >= 0.8 * best
-    # the largest near mode, then the best score among those (compared in turn, not as size * 1e6 + score:
-    # in float32 that sum drops the score)
+    Xp = X.reshape(C, Ts, R, n).transpose(0, 1).reshape(Ts, C * R, n) + centre  # (Ts, C R, n)
+    d_s = phase_distances(Xp, successful[:, ::step]) if successful is not None else None
+    if d_s is not None and failed is not None and failed.shape[0]:
+        aside = failure_side(d_s, phase_distances(Xp, failed[:, ::step])).reshape(C, R)
+        aside &= ~aside.all(0, keepdim=True)  # where every candidate is beside a failure, none is set aside
+        score = torch.where(aside, torch.full_like(score, -math.inf), score)
+    chosen = _largest_near(score, mode_size)
+    if d_s is None or not bool(chosen.any()):  # nothing to overturn
+        return chosen
+    among = among_demos(Xp[:, :R], successful[:, ::step], d[0], d_s=d_s[:, :R]) & (score[0] > -math.inf)
+    return torch.where(among, torch.zeros_like(chosen), chosen)
+
+
+def _largest_near(score: Tensor, mode_size: Tensor) -> Tensor:
+    """``(R,)`` the largest candidate whose ``score (C, R)`` is within 80% of the best, then the best
+    score among those (compared in turn, not as ``size * 1e6 + score``: in float32 that sum drops the score)."""
+    near = score >= 0.8 * score.amax(0, keepdim=True)
     size = torch.where(near, mode_size[:, None].to(score.dtype), torch.full_like(score, -math.inf))
     largest = near & (size == size.amax(0, keepdim=True))
-    chosen = torch.where(largest, score, torch.full_like(score, -math.inf)).argmax(0)
-    if successful is None or not bool(chosen.any()):  # nothing to overturn: the test costs nothing
-        return chosen
-    among = among_demos(X.reshape(C, Ts, R, n)[0] + centre, successful[:, ::step], d[0])
-    return torch.where(among, torch.zeros_like(chosen), chosen)
+    return torch.where(largest, score, torch.full_like(score, -math.inf)).argmax(0)
 
 
 def demo_cover(S: Tensor, k: int = AMONG_DEMOS_MAX) -> Tensor:
@@ -240,24 +264,48 @@ def demo_cover(S: Tensor, k: int = AMONG_DEMOS_MAX) -> Tensor:
     return S[farthest_points(flat, k, first)]
 
 
-def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = None) -> Tensor:
+def phase_distances(X: Tensor, S: Tensor) -> Tensor:
+    """Distance of every solution point to the nearest demo *at the same phase*, ``(Ts, R)``.
+
+    ``X (Ts, R, n)``: ``R`` solutions at ``Ts`` phases; ``S (M, Ts, n)``: demos at the same
+    phases. Exact differences (no ``|x|^2 + |y|^2 - 2 x.y`` cancellation), in blocks of at most
+    :data:`DISTANCE_BLOCK` entries.
+    """
+    Ts, R = X.shape[0], X.shape[1]
+    St = S.transpose(0, 1)  # (Ts, M, n)
+    rows = max(1, DISTANCE_BLOCK // (Ts * St.shape[1]))
+    d = X.new_empty(Ts, R)
+    for i in range(0, R, rows):
+        d[:, i: i + rows] = torch.cdist(X[:, i: i + rows], St, compute_mode="donot_use_mm_for_euclid_dist").amin(-1)
+    return d
+
+
+def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = None,
+                d_s: Tensor | None = None) -> Tensor:
     """Whether a solution runs where the successful demos went rather than where the failures did.
 
     ``X (Ts, R, n)``: ``R`` solutions at ``Ts`` phases; ``S (M, Ts, n)``: the successful demos at
     the same phases; ``d_hazard (Ts, R)``: each point's distance to the nearest hazard point.
     Returns ``(R,)`` bool: at 90% of the phases the nearest demo at that phase is at most
-    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`). Distances are exact
-    differences (no ``|x|^2 + |y|^2 - 2 x.y`` cancellation), in blocks of at most
-    :data:`DISTANCE_BLOCK` entries.
+    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`). ``d_s``: those
+    distances (:func:`phase_distances`) where already known.
     """
     ratio = AMONG_DEMOS if ratio is None else float(ratio)
-    Ts, R = X.shape[0], X.shape[1]
-    St = S.transpose(0, 1)  # (Ts, M, n)
-    rows = max(1, DISTANCE_BLOCK // (Ts * St.shape[1]))
-    d_s = X.new_empty(Ts, R)
-    for i in range(0, R, rows):
-        d_s[:, i: i + rows] = torch.cdist(X[:, i: i + rows], St, compute_mode="donot_use_mm_for_euclid_dist").amin(-1)
+    d_s = phase_distances(X, S) if d_s is None else d_s
     # finite where d_s = 0 (through a demo point), so that the quantile's interpolation stays a number
     big = torch.finfo(d_s.dtype).max
     rel = (d_hazard / d_s.clamp_min(torch.finfo(d_s.dtype).tiny)).clamp(max=big)
     return rel.quantile(0.1, dim=0) >= ratio
+
+
+def failure_side(d_s: Tensor, d_f: Tensor) -> Tensor:
+    """Whether solutions run where failed demos went, beside the successful ones: ``(...)`` bool.
+
+    ``d_s, d_f (Ts, ...)``: each point's distance to the nearest successful and the nearest failed
+    demo at the same phase (:func:`phase_distances`). True where at more than
+    :data:`FAILURE_SIDE_MAX` of the phases the nearest failed demo is :data:`FAILURE_SIDE` times
+    nearer than every successful one: a near miss the hazard points cannot see (a failed demo
+    that took a successful route too close lies near successful demos, so it holds no hazard
+    point), or a mean of several ways round where a failure went.
+    """
+    return ((FAILURE_SIDE * d_f < d_s).to(d_s.dtype).mean(0)) > FAILURE_SIDE_MAX

@@ -117,8 +117,9 @@ def solve(problem: Problem, cons: Constraints) -> Solution:
         cv = cons.value.reshape(R, -1)  # (R, k n)
         # the demos the mode test compares with: a bounded cover, once per fitted state
         cover = problem.cached("demo_cover", lambda: demo_cover(problem.state.successful), per_config=False)
+        failed_cover = problem.cached("failed_cover", lambda: demo_cover(problem.state.failed), per_config=False)
         mode = select_mode(plan.basis0[:, 0], plan.basisK[:, 0], cv, problem.state.hazard,
-                           problem.state.encodings.mode_size, cover)
+                           problem.state.encodings.mode_size, cover, failed_cover)
         grid = budget_choice(plan.metric, plan.etas.shape[1], mode, cv, problem.config, problem.state.tube2,
                              problem.T)
         X = affine(plan.basis0, plan.basisK, mode, grid, cv)

@@ -46,10 +46,11 @@ from ..config import TLFSDConfig
 from ..quadratic.objective import elastic_band, quadratic_band, quadratic_value, stencil_apply
 from ..quadratic.solver import banded_cholesky
 from .problem import Problem
+from .smoothing import FALLBACK, choose_smoothness
 
 __all__ = ["Terms", "coordinate_weight", "weight_sum", "elastic_weight", "failed_weight", "failed_weights",
-           "build_terms", "penalty_reference", "default_alpha", "weights_in_force", "alpha_likelihood",
-           "ml_temperatures"]
+           "build_terms", "mode_smoothness", "penalty_reference", "default_alpha", "weights_in_force",
+           "alpha_likelihood", "ml_temperatures"]
 
 
 @dataclass(frozen=True)
@@ -227,10 +228,29 @@ def elastic_weight(problem: Problem, c: int, alpha: Any = None, smoothness: Any 
     ref = problem.modes[c] if problem.modes else problem.failed
     s2 = float(torch.diagonal(ref.cov, dim1=-2, dim2=-1).mean())
     sm = cfg.smoothness if smoothness is None else smoothness
+    if isinstance(sm, str):  # "auto": chosen from the data, per mode (tlfsd_torch.tlfsd.smoothing)
+        sm = mode_smoothness(problem)[c] if problem.modes else FALLBACK
     lam = sm * (problem.T - 1) ** 2 / s2
     alpha = weights_in_force(problem, alpha)
     # only ratios of the weights matter: the elastic term scales with the Cartesian one
     return lam * coordinate_weight(cfg, "cartesian", alpha) / weight_sum(cfg, alpha)
+
+
+def mode_smoothness(problem: Problem) -> tuple[float, ...]:
+    """The smoothness every successful mode uses: the configured number, or with ``"auto"`` the
+    data's choice (:mod:`~tlfsd_torch.tlfsd.smoothing`, kept in the memo; under the configured
+    ``alpha``, also where a call passes ``alpha`` as a tensor)."""
+    C, sm = len(problem.modes), problem.config.smoothness
+    if not isinstance(sm, str):
+        return (float(sm),) * C
+
+    def build() -> tuple[float, ...]:
+        A, a = _data_bands(problem, C, None, None)[:2]
+        return tuple(choose_smoothness(problem, c, A[c], a[c],
+                                       lambda s, c=c: float(elastic_weight(problem, c, smoothness=s)))
+                     for c in range(C))
+
+    return problem.cached(("mode_smoothness",), build)
 
 
 def failed_weight(problem: Problem, c: int | None, ref_line: Tensor | None = None,
