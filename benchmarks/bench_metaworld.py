@@ -194,7 +194,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="MetaWorld's demos: the scripted expert, a careful person (the expert's route "
                          "with a 0-6 cm margin), or a crowd (over the wall or round either end, 0-10 cm "
                          "margins); see metaworld.demonstrations (pointmaze-random always has a crowd)")
-    ap.add_argument("--smoothness", type=float, default=None,
+    ap.add_argument("--smoothness", type=lambda v: v if v == "auto" else float(v), default=None,
                     help="TLFSD's smoothness for both TLFSD models (default: the library's)")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--details", type=Path, default=None)
