@@ -1,6 +1,8 @@
 """The mode choice (tlfsd_torch.tlfsd.modes.select_mode, among_demos) against direct computations."""
 
 
+import math
+
 import numpy as np
 import torch
 
@@ -151,3 +153,37 @@ def test_whole_set_beside_a_near_miss_is_set_aside():
     assert int(select_mode(B0 * 1e3 + 7, BK, cv, hazard * 1e3 + 7, sizes, S * 1e3 + 7, F * 1e3 + 7)[0]) == 1
     # failed demos far from every candidate change nothing
     assert int(select_mode(B0, BK, cv, hazard, sizes, S, _lines([-3.0, 3.0]))[0]) == 0
+
+
+def test_set_aside_tests_few_candidates_and_chooses_as_testing_all():
+    for R in (20, 200):  # every candidate at once (C R <= SET_ASIDE_ALL), and the candidates that could win
+        _check_set_aside(6, 20, R)
+
+
+def _check_set_aside(C, Ts, R):
+    from tlfsd_torch.tlfsd.modes import largest_near, set_aside
+
+    g = torch.Generator().manual_seed(8 + R)
+    X = torch.randn(C, Ts, R, 2, generator=g, dtype=torch.float64)
+    S = torch.randn(4, Ts, 2, generator=g, dtype=torch.float64)
+    F = torch.randn(3, Ts, 2, generator=g, dtype=torch.float64) * 1.3
+    score = torch.rand(C, R, generator=g, dtype=torch.float64)
+    sizes = torch.tensor([6, 3, 3, 1, 1, 1])
+    every = failure_side(phase_distances(X.transpose(0, 1).reshape(Ts, C * R, 2), S),
+                         phase_distances(X.transpose(0, 1).reshape(Ts, C * R, 2), F)).reshape(C, R)
+    assert 0 < int(every.sum()) < C * R
+    every &= ~every.all(0, keepdim=True)
+    full = torch.where(every, torch.full_like(score, -math.inf), score)
+    few = set_aside(X, score, sizes, S, F)
+    torch.testing.assert_close(largest_near(few, sizes), largest_near(full, sizes), rtol=0, atol=0)
+    torch.testing.assert_close(few[0] > -math.inf, full[0] > -math.inf, rtol=0, atol=0)  # the whole set, for rule 1
+
+
+def test_quantile_equals_torch_quantile():
+    from tlfsd_torch.tlfsd.modes import phase_quantile
+
+    g = torch.Generator().manual_seed(9)
+    for shape, dim in (((7, 20, 30), 1), ((20, 5), 0), ((1, 3), 1), ((4, 1), 0)):
+        x = torch.rand(*shape, generator=g, dtype=torch.float64)
+        for q in (0.0, 0.1, 0.5, 0.93, 1.0):
+            torch.testing.assert_close(phase_quantile(x, q, dim), x.quantile(q, dim=dim), rtol=0, atol=1e-15)

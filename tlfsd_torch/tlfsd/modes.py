@@ -26,8 +26,9 @@ from torch import Tensor
 from .discovery import ModePartition, discover_modes
 
 __all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
-           "among_demos", "phase_distances", "failure_side", "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS",
-           "DISTANCE_BLOCK", "AMONG_DEMOS", "AMONG_DEMOS_MAX", "FAILURE_SIDE", "FAILURE_SIDE_MAX"]
+           "among_demos", "phase_distances", "failure_side", "set_aside", "largest_near", "phase_quantile",
+           "demo_cover", "HAZARD_POINTS", "HAZARD_PAIRS", "DISTANCE_BLOCK", "AMONG_DEMOS", "AMONG_DEMOS_MAX",
+           "FAILURE_SIDE", "FAILURE_SIDE_MAX", "SET_ASIDE_ALL"]
 
 # a spatial subsample of the hazard is enough for the mode score
 HAZARD_POINTS = 24
@@ -41,6 +42,8 @@ AMONG_DEMOS = 2.0
 # is FAILURE_SIDE times nearer than every successful one (same phase; select_mode)
 FAILURE_SIDE = 2.0
 FAILURE_SIDE_MAX = 0.1
+# up to this many (candidate, problem) pairs every candidate is tested at once (set_aside)
+SET_ASIDE_ALL = 256
 # demos that test compares with at most (a farthest-point cover of the set): reproduce stays independent of M
 AMONG_DEMOS_MAX = 64
 
@@ -225,22 +228,78 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     hz = hazard - centre
     X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3).reshape(-1, n) - centre  # (C Ts R, n)
     d2 = torch.addmm((hz * hz).sum(-1)[None], X, hz.T, alpha=-2.0)  # |h|^2 - 2 x.h
-    d = (d2.amin(-1) + (X * X).sum(-1)).clamp(min=0).sqrt().reshape(C, Ts, R)
-    score = d.quantile(0.1, dim=1)  # (C, R)
-    Xp = X.reshape(C, Ts, R, n).transpose(0, 1).reshape(Ts, C * R, n) + centre  # (Ts, C R, n)
-    d_s = phase_distances(Xp, successful[:, ::step]) if successful is not None else None
-    if d_s is not None and failed is not None and failed.shape[0]:
-        aside = failure_side(d_s, phase_distances(Xp, failed[:, ::step])).reshape(C, R)
-        aside &= ~aside.all(0, keepdim=True)  # where every candidate is beside a failure, none is set aside
-        score = torch.where(aside, torch.full_like(score, -math.inf), score)
-    chosen = _largest_near(score, mode_size)
-    if d_s is None or not bool(chosen.any()):  # nothing to overturn
+    ones = X.new_ones(n)  # |x|^2 as a matrix-vector product: a row sum over n <= 3 is ten times slower
+    d = (d2.amin(-1) + X.square() @ ones).clamp(min=0).sqrt().reshape(C, Ts, R)
+    score = phase_quantile(d, 0.1, 1)  # (C, R)
+    Xc = X.reshape(C, Ts, R, n) + centre  # (C, Ts, R, n)
+    if successful is not None and failed is not None and failed.shape[0]:
+        score = set_aside(Xc, score, mode_size, successful[:, ::step], failed[:, ::step])
+    chosen = largest_near(score, mode_size)
+    if successful is None or not bool(chosen.any()):  # nothing to overturn
         return chosen
-    among = among_demos(Xp[:, :R], successful[:, ::step], d[0], d_s=d_s[:, :R]) & (score[0] > -math.inf)
+    among = among_demos(Xc[0], successful[:, ::step], d[0]) & (score[0] > -math.inf)
     return torch.where(among, torch.zeros_like(chosen), chosen)
 
 
-def _largest_near(score: Tensor, mode_size: Tensor) -> Tensor:
+def set_aside(X: Tensor, score: Tensor, mode_size: Tensor, S: Tensor, F: Tensor) -> Tensor:
+    """``score (C, R)`` with ``-inf`` for the candidates :func:`select_mode`'s rule 0 sets aside.
+
+    ``X (C, Ts, R, n)`` the candidates' solutions, ``S``, ``F`` the successful and failed demos at the
+    same ``Ts`` phases. With many problems and candidates only those that could win are tested (the
+    one the rules would choose, the best-scoring one, again after each set-aside, and the whole set,
+    which rule 1 may restore): the same choice as testing all of them (the winner, the best score and
+    the whole set are then verified), at about ``2 R`` tests instead of ``C R``.
+    """
+    C, Ts, R, n = X.shape
+    if C * R <= SET_ASIDE_ALL or C <= 3:  # one batched test of every candidate costs less than a loop
+        aside = _beside_failure(X.transpose(0, 1).reshape(Ts, C * R, n), S, F).reshape(C, R)
+    else:
+        ar = torch.arange(R, device=score.device)
+        tested = torch.zeros(C, R, dtype=torch.bool, device=score.device)
+        aside = torch.zeros_like(tested)
+        for _ in range(C):
+            live = torch.where(aside, torch.full_like(score, -math.inf), score)
+            want = torch.zeros_like(tested)
+            want[0] = True
+            want[largest_near(live, mode_size), ar] = True
+            want[live.argmax(0), ar] = True
+            c, r = (want & ~tested).nonzero(as_tuple=True)
+            if c.numel() == 0:
+                break
+            tested[c, r] = True
+            aside[c, r] = _beside_failure(X[c, :, r].transpose(0, 1), S, F)
+    aside &= ~aside.all(0, keepdim=True)  # where every candidate is beside a failure, none is set aside
+    return torch.where(aside, torch.full_like(score, -math.inf), score)
+
+
+def _beside_failure(X: Tensor, S: Tensor, F: Tensor) -> Tensor:
+    """:func:`failure_side` of the solutions ``X (Ts, P, n)`` against ``S (M, Ts, n)`` and ``F (N, Ts, n)``:
+    ``(P,)`` bool, both sets' phase distances from one ``cdist`` per block."""
+    Ts, P = X.shape[0], X.shape[1]
+    D = torch.cat([S, F]).transpose(0, 1)  # (Ts, M + N, n)
+    M = S.shape[0]
+    rows = max(1, DISTANCE_BLOCK // (Ts * D.shape[1]))
+    out = torch.empty(P, dtype=torch.bool, device=X.device)
+    for i in range(0, P, rows):
+        d = torch.cdist(X[:, i: i + rows], D, compute_mode="donot_use_mm_for_euclid_dist")  # (Ts, p, M + N)
+        out[i: i + rows] = failure_side(d[..., :M].amin(-1), d[..., M:].amin(-1))
+    return out
+
+
+def phase_quantile(x: Tensor, q: float, dim: int) -> Tensor:
+    """``x.quantile(q, dim)`` (linear interpolation) from the ``k`` smallest values: ``topk`` of a few
+    is half the cost of ``quantile``'s sort for the short phase axes here, the same numbers."""
+    n = x.shape[dim]
+    pos = q * (n - 1)
+    lo = min(math.floor(pos), n - 1)
+    v = torch.topk(x, min(lo + 2, n), dim=dim, largest=False, sorted=True).values
+    a = v.narrow(dim, lo, 1).squeeze(dim)
+    if lo + 1 >= n:
+        return a
+    return torch.lerp(a, v.narrow(dim, lo + 1, 1).squeeze(dim), pos - lo)
+
+
+def largest_near(score: Tensor, mode_size: Tensor) -> Tensor:
     """``(R,)`` the largest candidate whose ``score (C, R)`` is within 80% of the best, then the best
     score among those (compared in turn, not as ``size * 1e6 + score``: in float32 that sum drops the score)."""
     near = score >= 0.8 * score.amax(0, keepdim=True)
@@ -295,7 +354,7 @@ def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = No
     # finite where d_s = 0 (through a demo point), so that the quantile's interpolation stays a number
     big = torch.finfo(d_s.dtype).max
     rel = (d_hazard / d_s.clamp_min(torch.finfo(d_s.dtype).tiny)).clamp(max=big)
-    return rel.quantile(0.1, dim=0) >= ratio
+    return phase_quantile(rel, 0.1, 0) >= ratio
 
 
 def failure_side(d_s: Tensor, d_f: Tensor) -> Tensor:
