@@ -82,7 +82,7 @@ def run(out_dir: str | Path = "out", data_dir: str | Path | None = None, *, figu
               max(so["constraint_error"], both["constraint_error"]) <= 1e-6,
               f"max constraint error {max(so['constraint_error'], both['constraint_error']):.1e}"),
     ]
-    notes = [f"data: {source}; TLFSD library defaults (n_components='bic', smoothness=0.01, trust-region eta)",
+    notes = [f"data: {source}; TLFSD library defaults (n_components='bic', smoothness='auto', trust-region eta)",
              "the paper's published code still crosses the obstacle with both sets (10 of 50 points inside, "
              "../shared/data/README.md)"]
     fig_path = None

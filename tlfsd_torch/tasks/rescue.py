@@ -18,7 +18,7 @@ Rescue tasks (:func:`make_rescue_task`, :class:`RescueTask`)
     (within about 1 %); the goal is near ``B``. The successful demos never come within 3 % of
     the box (3 % is checked). With probability ``follower_clip_prob`` the generator requires a *slow follower* to
     clip the box: the successful mean moved onto the new start and goal with an offset that decays
-    as ``exp(-s / 0.07)`` along the phase ``s`` (about what the default ``smoothness=0.01`` does).
+    as ``exp(-s / 0.07)`` along the phase ``s`` (about what ``smoothness=0.01`` does).
     A *witness* (the successful mean or one successful path moved onto the new start and goal with
     a fast decay, ``exp(-s / ell)`` with ``ell`` 0.012-0.02) passes :meth:`RescueTask.is_good`,
     so every task can be solved.
