@@ -191,11 +191,13 @@ def test_bad_arguments(reach, reach_demos):
 def test_follower_steers_at_the_plan_ahead_by_the_controllers_lag(reach, reach_demos):
     model = TLFSD(resample="time").fit(reach_demos.successful)
     f = mw.PlanFollower(model, reach_demos)
-    assert f.lead == pytest.approx(1.0 / (mw.GAIN * mw.MOCAP_STEP)) == pytest.approx(4.0)
+    from tlfsd_torch.envs.metaworld.follower import GRASP_LEAD
+
+    assert f.lead == pytest.approx(1.0 / (mw.GAIN * mw.MOCAP_STEP) + GRASP_LEAD) == pytest.approx(5.0)
     obs = reach.reset(3)
     f.reset(obs)
     for k in (0, 10, f.horizon - 2, f.horizon + 5):
-        want = np.clip(mw.GAIN * (f.target((k + 1 + 4.0) / f.horizon) - obs[0:3]), -1, 1)
+        want = np.clip(mw.GAIN * (f.target((k + 1 + 5.0) / f.horizon) - obs[0:3]), -1, 1)
         np.testing.assert_allclose(f.act(obs, k)[:3], want, rtol=0, atol=1e-12)
     # steered ahead, the hand is where the plan is at the clock (the gripper's time): tracking
     # error 25.6 -> 8.1 mm over 20 reach episodes; here one episode, at least halved

@@ -22,7 +22,10 @@ from .controllers import GAIN
 from .demos import MetaWorldDemos
 from .task import MOCAP_STEP, TASKS
 
-__all__ = ["PlanFollower"]
+__all__ = ["PlanFollower", "GRASP_LEAD"]
+
+#: steps of lead beyond the controller's lag (the default lead is ``1 / (gain MOCAP_STEP) + GRASP_LEAD``)
+GRASP_LEAD = 1.0
 
 
 class PlanFollower(FollowerBase):
@@ -44,9 +47,13 @@ class PlanFollower(FollowerBase):
     the puck; push-wall went from 12/20 to 3/20.) The hand is steered at the plan ``lead`` steps
     ahead: a P-controller moving ``gain * MOCAP_STEP`` of the error per step trails a target
     moving at constant speed by ``1 / (gain * MOCAP_STEP) - 1`` steps, and the hand trails its
-    mocap by about one more: the default lead ``1 / (gain * MOCAP_STEP)`` (4 steps at the default
-    gain) gave the smallest tracking error of leads 0-6 on all three wall tasks (reach 25.6 -> 8.1
-    mm, push 22.0 -> 6.0, pick-place 32.7 -> 8.9; 20 episodes each). Without it the
+    mocap by about one more: a lead of ``1 / (gain * MOCAP_STEP)`` (4 steps at the default gain)
+    gave the smallest tracking error of leads 0-6 on all three wall tasks (reach 25.6 -> 8.1 mm,
+    push 22.0 -> 6.0, pick-place 32.7 -> 8.9; 20 episodes each). The default is one step more
+    (:data:`GRASP_LEAD`): with 4, the hand of a plan that descends onto a puck right under the start
+    (pick-place-wall's front-edge layouts) was still 2 cm high when the fingers closed, on 7 of 100
+    layouts; with 5 pick-place-wall went from 93% to 97%, reach and push stayed at 100%
+    (expert demos, demo seed 1000, 100 episodes). Without it the
     hand was 3 cm above the puck when the demonstrated gripper profile closed the fingers
     (pick-place-wall 43% -> 87%, push-wall 87% -> 100% on 30 episodes).
 
@@ -72,7 +79,7 @@ class PlanFollower(FollowerBase):
         self.gain = float(gain)
         if (horizon is not None and int(horizon) < 1) or not self.gain > 0:
             raise InputError(f"horizon and gain must be positive, got {horizon!r}, {gain!r}")
-        self.lead = 1.0 / (self.gain * MOCAP_STEP) if lead is None else float(lead)
+        self.lead = 1.0 / (self.gain * MOCAP_STEP) + GRASP_LEAD if lead is None else float(lead)
         if not (math.isfinite(self.lead) and self.lead >= 0):
             raise InputError(f"lead must be a finite number of steps >= 0, got {lead!r}")
         self.with_info = "return_info" in inspect.signature(model.reproduce).parameters
