@@ -164,8 +164,8 @@ class TLFSDConfig:
         (a start among the failed demos can leave them).
     bound : float, optional
         Keep every point within ``bound`` times the chord of the chord segment (a prism inside
-        that capsule; ``None``: 0.5 for failed-only models, and with successful demos 1.15 times
-        their largest excursion from their own chord, over the chord; ``inf``: none).
+        that capsule; ``None``: 0.5 for failed-only models, none with successful demos; ``inf``:
+        none).
     """
 
     n_components: int | Literal["bic"] = "bic"

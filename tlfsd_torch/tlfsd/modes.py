@@ -339,18 +339,17 @@ def phase_distances(X: Tensor, S: Tensor) -> Tensor:
     return d
 
 
-def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = None,
-                d_s: Tensor | None = None) -> Tensor:
+def among_demos(X: Tensor, S: Tensor, d_hazard: Tensor, ratio: float | None = None) -> Tensor:
     """Whether a solution runs where the successful demos went rather than where the failures did.
 
     ``X (Ts, R, n)``: ``R`` solutions at ``Ts`` phases; ``S (M, Ts, n)``: the successful demos at
     the same phases; ``d_hazard (Ts, R)``: each point's distance to the nearest hazard point.
     Returns ``(R,)`` bool: at 90% of the phases the nearest demo at that phase is at most
-    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`). ``d_s``: those
-    distances (:func:`phase_distances`) where already known.
+    ``1 / ratio`` as far as the hazard (default :data:`AMONG_DEMOS`); the demo distances are
+    :func:`phase_distances`.
     """
     ratio = AMONG_DEMOS if ratio is None else float(ratio)
-    d_s = phase_distances(X, S) if d_s is None else d_s
+    d_s = phase_distances(X, S)
     # finite where d_s = 0 (through a demo point), so that the quantile's interpolation stays a number
     big = torch.finfo(d_s.dtype).max
     rel = (d_hazard / d_s.clamp_min(torch.finfo(d_s.dtype).tiny)).clamp(max=big)

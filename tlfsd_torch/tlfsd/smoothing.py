@@ -12,8 +12,8 @@ and where the demos allow it, it is the fixed default ``0.01``.
 The test is free of units and of ``T`` (a Mahalanobis test on a scale-free grid), reads no
 failed demo (a successful-only model gets the same choice), and costs one batched factorisation
 of ``len(GRID)`` bands per mode, once per fitted state and settings (kept in the memo). A model
-fitted on failed demos only, or one given a raw ``lam``, has no such tube: it uses
-:data:`FALLBACK`.
+fitted on failed demos only has no such tube: it uses :data:`FALLBACK` (a raw ``lam`` replaces the
+smoothness altogether).
 """
 
 from __future__ import annotations
