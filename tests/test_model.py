@@ -281,7 +281,10 @@ def test_gradient_wrt_constraint_values_matches_finite_differences():
     w = torch.linspace(0, 1, 40, dtype=torch.float64)[:, None]
     loss = lambda X: (w * X ** 2).sum()
     loss(m.reproduce({0: s, -1: g})).backward()
-    eps = 1e-6
+    # the clearance is active here and solved to 1e-9 relative: a step of 1e-6 would read that
+    # tolerance (and rounding, the loss is ~1e3) as derivative; 1e-4 keeps the central difference's
+    # own error (O(eps^2)) and the noise both under 1e-7 relative
+    eps = 1e-4
     for i in range(2):
         e = torch.zeros(2, dtype=torch.float64)
         e[i] = eps

@@ -47,7 +47,11 @@ def test_reproduction_is_the_stationary_point_of_the_objective(model, task):
     X = model.reproduce(task.constraints)
     g = free_grad(model, X, task.constraints)
     J0 = model.objective(X, task.constraints)
-    assert float(g.abs().max()) < 1e-8 * max(1.0, float(J0.abs()))
+    # a backward-stable solve leaves a residual of rounding times the size of the gradients that
+    # cancel at the solution (the successful + elastic terms' alone, ~5e5 here): measured ~1e-11 of it
+    Xg = X.clone().requires_grad_(True)
+    (g0,) = torch.autograd.grad(model.objective(Xg, task.constraints, eta=0.0), Xg)
+    assert float(g.abs().max()) < 1e-10 * float(g0.abs().max())
     # and it is a minimum: random free perturbations increase J
     gen = torch.Generator().manual_seed(0)
     for _ in range(5):

@@ -197,7 +197,7 @@ def _slack(problem: Problem, sol: Solution, ref: Tensor, mf: Tensor) -> Tensor:
     plan = sol.plan
     if plan.basis0 is not None and sol.cons.index.numel():
         cv = ref[:, sol.cons.index].reshape(ref.shape[0], -1)
-        own = affine(plan.basis0.detach(), plan.basisK.detach(), sol.mode, sol.grid, cv)
+        own = affine(plan.basis0.detach(), plan.basisK.detach(), sol.candidate, sol.grid, cv)
         slack = slack + row_norm(own - ref)
     return slack
 
@@ -401,7 +401,8 @@ def _inverse(problem: Problem, sol: Solution, idx: Tensor) -> tuple[Any, Tensor]
     own = sol.band is not None
     T, n = sol.X.shape[-2:]
     if T * n <= DENSE_MAX and not own and problem.modes and not sol.plan.H.requires_grad:
-        key = (sol.cons.key, "inverse", int(sol.flat[idx[0]]))
+        # by mode and weight, not by the plan's candidate: plans of other mode sets share it
+        key = (sol.cons.key, "inverse", int(sol.mode[idx[0]]), int(sol.grid[idx[0]]))
 
         def build() -> tuple[Any, Tensor]:
             Hb = _band(problem, sol, idx[:1])

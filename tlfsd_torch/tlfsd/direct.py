@@ -55,7 +55,8 @@ def reproduce_direct(problem: Problem, cons: Constraints, tensors: dict[str, Ten
         chosen = solve(problem, cons)
     R = cons.value.shape[0]
     ref_line = reference_line(cons, problem.state.t) if not problem.modes else None
-    pidx = chosen.candidate
+    # the bands are built for every mode (or every problem, failed-only)
+    pidx = chosen.mode if problem.modes else chosen.candidate
     terms = build_terms(problem, ref_line, alpha=tensors.get("alpha"), smoothness=tensors.get("smoothness"))
     treatment = _treatment(problem, terms)
     A, a, F, f = terms.A[pidx], terms.a[pidx], terms.F[pidx], terms.f[pidx]
@@ -74,4 +75,4 @@ def reproduce_direct(problem: Problem, cons: Constraints, tensors: dict[str, Ten
                                        eta_critical=float(eta_c0.min()))
     ar = torch.arange(R, device=problem.device)
     X = factor.solve(treatment.rhs(H, h, cons)[ar, :, :, ar])  # problem r with its own values
-    return Solution(cons, chosen.plan, X, chosen.mode, chosen.grid, pidx, eta, eta_c, band)
+    return Solution(cons, chosen.plan, X, chosen.mode, chosen.grid, chosen.candidate, eta, eta_c, band)

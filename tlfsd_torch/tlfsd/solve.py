@@ -3,9 +3,10 @@
 The constraints arrive parsed (:func:`parse`, once, at the facade), as
 :class:`~tlfsd_torch.quadratic.constraints.Constraints`.
 
-1. the plan of the constraint indices (:mod:`~tlfsd_torch.tlfsd.plan`, kept in the memo);
-2. the mode: each candidate's success-only solution (``eta = 0``), farthest from the hazard
+1. the mode: each mode's success-only solution (``eta = 0``, the selection of the constraint
+   indices, :func:`~tlfsd_torch.tlfsd.plan.build_selection`), farthest from the hazard
    (:func:`~tlfsd_torch.tlfsd.modes.select_mode`);
+2. the plan of the chosen modes (:mod:`~tlfsd_torch.tlfsd.plan`; both kept in the memo);
 3. the failure weight within that mode: the divergence budget over the eta grid
    (:func:`~tlfsd_torch.tlfsd.budget.budget_choice`);
 4. the solution, affine in the constraint values (a matrix product with the plan's basis).
@@ -27,10 +28,10 @@ from ..errors import ConstraintError
 from ..quadratic.constraints import Constraints, parse_constraints
 from .budget import affine, budget_choice
 from .modes import demo_cover, select_mode
-from .plan import Plan, build_plan, treatment_of
+from .plan import Plan, Selection, build_plan, build_selection, treatment_of
 from .problem import Problem
 
-__all__ = ["Solution", "reference_line", "parse", "plan_for", "solve", "reproduction_info"]
+__all__ = ["Solution", "reference_line", "parse", "selection_for", "plan_for", "solve", "reproduction_info"]
 
 
 @dataclass(frozen=True)
@@ -48,8 +49,8 @@ class Solution:
     grid : Tensor
         ``(R,)`` long: the index into that mode's eta grid.
     candidate : Tensor
-        ``(R,)`` long: the plan's candidate of every problem (its mode, or for failed-only
-        models the problem itself).
+        ``(R,)`` long: the plan's candidate of every problem (the position of its mode in
+        ``plan.modes``, or for failed-only models the problem itself).
     eta, eta_critical : Tensor
         ``(R,)`` the failure weight used and ``eta*``.
     band : Tensor, optional
@@ -85,14 +86,23 @@ def parse(problem: Problem, constraints: Any) -> Constraints:
     return parse_constraints(constraints, problem.T, problem.n, dtype=problem.dtype, device=problem.device)
 
 
-def plan_for(problem: Problem, cons: Constraints) -> tuple[Plan, Tensor | None]:
-    """The plan of ``cons`` and the reference lines (failed-only models, else ``None``).
+def selection_for(problem: Problem, cons: Constraints) -> Selection:
+    """Every mode's ``eta = 0`` basis for ``cons``'s indices (kept in the memo)."""
+    return problem.cached((cons.key, "selection"), lambda: build_selection(problem, cons))
 
-    Plans are kept in the memo under the problem's settings; failed-only plans (which depend on
-    the values through the reference lines) are built for every call.
+
+def plan_for(problem: Problem, cons: Constraints, modes: Tensor | None = None) -> tuple[Plan, Tensor | None]:
+    """The plan of ``cons`` (of successful ``modes (C,)``, increasing; default all) and the
+    reference lines (failed-only models, else ``None``).
+
+    Plans are kept in the memo under the problem's settings and modes; failed-only plans (which
+    depend on the values through the reference lines) are built for every call.
     """
     if problem.modes:
-        return problem.cached(cons.key, lambda: build_plan(problem, cons)), None
+        if modes is None:
+            modes = torch.arange(len(problem.modes), device=problem.device)
+        key = (cons.key, "plan", tuple(modes.tolist()))
+        return problem.cached(key, lambda: build_plan(problem, cons, modes=modes)), None
     if cons.index.numel() == 0:
         raise ConstraintError("a model fitted on failed demos only needs at least one constraint, "
                               "e.g. {0: start, -1: goal}")
@@ -103,10 +113,10 @@ def plan_for(problem: Problem, cons: Constraints) -> tuple[Plan, Tensor | None]:
 def solve(problem: Problem, cons: Constraints) -> Solution:
     """Reproduce under ``cons`` (module docstring): a :class:`Solution` of ``R`` problems."""
     R = cons.value.shape[0]
-    plan, ref_line = plan_for(problem, cons)
     ar = torch.arange(R, device=problem.device)
     zeros = torch.zeros(R, dtype=torch.long, device=problem.device)
-    if ref_line is not None:
+    if not problem.modes:
+        plan, ref_line = plan_for(problem, cons)
         # failed-only: candidate r is the problem of constraint set r (its own reference line)
         tm = plan.terms
         h = tm.a[:, None] - plan.etas[..., None, None] * tm.f[:, None]  # (C, G, T, n)
@@ -118,12 +128,16 @@ def solve(problem: Problem, cons: Constraints) -> Solution:
         # the demos the mode test compares with: a bounded cover, once per fitted state
         cover = problem.cached("demo_cover", lambda: demo_cover(problem.state.successful), per_config=False)
         failed_cover = problem.cached("failed_cover", lambda: demo_cover(problem.state.failed), per_config=False)
-        mode = select_mode(plan.basis0[:, 0], plan.basisK[:, 0], cv, problem.state.hazard,
+        sel = selection_for(problem, cons)
+        mode = select_mode(sel.basis0, sel.basisK, cv, problem.state.hazard,
                            problem.state.encodings.mode_size, cover, failed_cover)
-        grid = budget_choice(plan.metric, plan.etas.shape[1], mode, cv, problem.config, problem.state.tube2,
+        # only the chosen modes need eta*, the grid and its basis (the plan's candidates)
+        chosen = torch.unique(mode)
+        plan, _ = plan_for(problem, cons, chosen)
+        cand = torch.searchsorted(chosen, mode)
+        grid = budget_choice(plan.metric, plan.etas.shape[1], cand, cv, problem.config, problem.state.tube2,
                              problem.T)
-        X = affine(plan.basis0, plan.basisK, mode, grid, cv)
-        cand = mode
+        X = affine(plan.basis0, plan.basisK, cand, grid, cv)
     return Solution(cons, plan, X, mode, grid, cand, plan.etas[cand, grid], plan.eta_critical[cand])
 
 
