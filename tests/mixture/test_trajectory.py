@@ -141,3 +141,30 @@ def test_errors():
         fit_trajectory_gmm(sets, t, n_components=2, sample_weight=[torch.ones(2)])
     with pytest.raises(InputError):
         fit_trajectory_gmm(sets, t, n_components=2, reg_reference=torch.ones(3))
+
+
+def test_thinned_design_keeps_every_demo_and_its_weight():
+    from tlfsd_torch.mixture import trajectory_design
+
+    gen = torch.Generator().manual_seed(0)
+    T, n = 20, 2
+    t = torch.linspace(0, 1, T, dtype=torch.float64)
+    big = torch.randn(25, T, n, generator=gen, dtype=torch.float64)
+    small = torch.randn(4, T, n, generator=gen, dtype=torch.float64)
+    w = torch.rand(25, generator=gen, dtype=torch.float64) + 0.5
+    X, W = trajectory_design([big, small], t, points_per_demo=10.0, sample_weight=[w, torch.ones(4)], max_demos=10)
+    X0, W0 = trajectory_design([big, small], t, points_per_demo=10.0, sample_weight=[w, torch.ones(4)])
+    # the small set is untouched, bit for bit
+    assert torch.equal(X[1, : 4 * T], X0[1, : 4 * T]) and torch.equal(W[1, : 4 * T], W0[1, : 4 * T])
+    # the big one: stride ceil(25 / 10) = 3, every demo keeps its weight, every phase ~25 / 3 demos
+    N = int((W[0] > 0).sum())
+    assert N <= 10 * T + 25 and N == sum(len(range(j % 3 and 3 - j % 3, T, 3)) for j in range(25))
+    rows = X[0, :N]
+    for j in range(25):
+        mine = torch.isin(rows[:, 1:], big[j]).all(-1)
+        assert torch.allclose(W[0, :N][mine].sum(), 10.0 * w[j], rtol=1e-12)
+    counts = torch.bincount(torch.round(rows[:, 0] * (T - 1)).long(), minlength=T)
+    assert int(counts.min()) >= 25 // 3 and int(counts.max()) <= -(-25 // 3)
+    # the weighted phase mean is unbiased: equal to the full design's
+    assert torch.allclose((W[0] * X[0, :, 0]).sum() / W[0].sum(), (W0[0] * X0[0, :, 0]).sum() / W0[0].sum(),
+                          rtol=0, atol=0.02)

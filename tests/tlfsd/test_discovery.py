@@ -209,3 +209,20 @@ def test_identical_demos_are_one_mode():
     part = discover_modes(S)
     assert part.n_modes == 1 and part.candidates[0] == tuple(range(6))
     assert all(s == 0.0 for s in part.silhouettes)
+
+
+def test_subsampled_linkage_matches_the_full_one_and_ignores_order(monkeypatch):
+    import tlfsd_torch.tlfsd.discovery as disc
+
+    task = make_scale_task(240, 3, 3, seed=5)
+    S = resampled(task)
+    full = discover_modes(S)
+    monkeypatch.setattr(disc, "LINKAGE_MAX", 60)
+    sub = discover_modes(S)
+    assert adjusted_rand_score(task.labels, sub.labels.numpy()) == 1.0
+    assert partition(sub.labels) == partition(full.labels) and sub.n_modes == full.n_modes
+    assert sub.candidates[0] == tuple(range(240)) and len(sub.candidates) <= 2 * 6 - 1
+    perm = torch.randperm(240, generator=torch.Generator().manual_seed(1))
+    other = discover_modes(S[perm])
+    back = {frozenset(int(perm[i]) for i in c) for c in other.candidates}
+    assert back == {frozenset(c) for c in sub.candidates}

@@ -16,6 +16,13 @@ choice of ``K`` independent of the resolution (uniform weights do not change the
 itself). ``points_per_demo=None``: every point weighs 1. Per-demonstration weights
 (``sample_weight``, e.g. GMR-wEM's) multiply the weight of all points of their demonstration.
 
+Thinning
+--------
+With ``max_demos``, a set of more demonstrations keeps all of them but only every ``s``-th phase
+of each (``s = ceil(M_i / max_demos)``, staggered across the demonstrations so that every phase
+keeps ``M_i / s`` of them), each kept point weighing ``T / kept`` times more: the weighted sums
+EM and the BIC read are unbiased estimates of the full ones at the cost of ``max_demos`` demos.
+
 Regulariser
 -----------
 ``isotropic=True``: ``reg_covar * diag(ref)`` with ``ref = [var_t, s2, ..., s2]``, ``var_t`` the
@@ -63,7 +70,8 @@ def _check_sets(sets: Sequence[Tensor], t: Tensor, sample_weight: Sequence[Tenso
 
 
 def trajectory_design(sets: Sequence[Tensor], t: Tensor, *, points_per_demo: float | None = 50.0,
-                      sample_weight: Sequence[Tensor] | None = None) -> tuple[Tensor, Tensor]:
+                      sample_weight: Sequence[Tensor] | None = None,
+                      max_demos: int | None = None) -> tuple[Tensor, Tensor]:
     """Design matrix and sample weights of the sets, padded to the largest.
 
     Parameters
@@ -76,30 +84,39 @@ def trajectory_design(sets: Sequence[Tensor], t: Tensor, *, points_per_demo: flo
         Weight ``points_per_demo / T`` per point (``None``: 1).
     sample_weight : sequence of Tensor, shape (M_i,), optional
         Weight of every demonstration, multiplying that of its points.
+    max_demos : int, optional
+        A set of more demonstrations keeps every demonstration but thins its phases: with
+        ``s = ceil(M_i / max_demos)``, demo ``j`` keeps the phases ``k`` with ``(k + j) mod s == 0``
+        (staggered, so that every phase keeps ``M_i / s`` demos) and its points' weights grow by
+        ``T / kept`` (every demo still weighs what it did). At most ``max_demos * T`` rows
+        (rounded up by one phase per demo); sets of at most ``max_demos`` are untouched.
 
     Returns
     -------
-    X : Tensor, shape (S, max_i M_i * T, 1 + n)
+    X : Tensor, shape (S, N, 1 + n)
         Rows ``(t_k, x_k)``, demonstration major; padding rows are 0.
-    W : Tensor, shape (S, max_i M_i * T)
+    W : Tensor, shape (S, N)
         Sample weights, 0 on padding.
     """
     T, n = t.shape[0], sets[0].shape[-1]
     dtype, device = sets[0].dtype, sets[0].device
-    Nmax = max(s.shape[0] for s in sets) * T
+    parts = []
+    for i, s in enumerate(sets):
+        M = s.shape[0]
+        per_point = 1.0 if points_per_demo is None else points_per_demo / T
+        w = torch.full((M,), per_point, dtype=dtype, device=device)
+        if sample_weight is not None:
+            w = w * torch.as_tensor(sample_weight[i], dtype=dtype, device=device)
+        stride = 1 if max_demos is None or M <= max_demos else -(-M // max_demos)
+        keep = ((torch.arange(T, device=device)[None, :] + torch.arange(M, device=device)[:, None]) % stride) == 0
+        wj = w * (T / keep.sum(1).to(dtype))  # (M,) per kept point: every demo keeps its weight
+        parts.append((t.expand(M, T)[keep], s[keep], wj[:, None].expand(M, T)[keep]))
+    Nmax = max(p[0].shape[0] for p in parts)
     X = torch.zeros(len(sets), Nmax, 1 + n, dtype=dtype, device=device)
     W = torch.zeros(len(sets), Nmax, dtype=dtype, device=device)
-    for i, s in enumerate(sets):
-        N = s.shape[0] * T
-        X[i, :N, 0] = t.repeat(s.shape[0])
-        X[i, :N, 1:] = s.reshape(-1, n)
-        per_point = 1.0 if points_per_demo is None else points_per_demo / T
-        if sample_weight is None:
-            W[i, :N] = per_point
-        else:
-            w = torch.as_tensor(sample_weight[i], dtype=dtype, device=device)
-            w = w if points_per_demo is None else w * per_point
-            W[i, :N] = w[:, None].expand(s.shape[0], T).reshape(-1)
+    for i, (ti, xi, wi) in enumerate(parts):
+        N = ti.shape[0]
+        X[i, :N, 0], X[i, :N, 1:], W[i, :N] = ti, xi, wi
     return X, W
 
 
@@ -126,6 +143,7 @@ def fit_trajectory_gmm(
     k_range: tuple[int, int] = (1, 8),
     reg_covar: float = 1e-4,
     points_per_demo: float | None = 50.0,
+    max_demos: int | None = None,
     isotropic: bool = True,
     sample_weight: Sequence[Tensor] | None = None,
     dtype: torch.dtype | None = torch.float64,
@@ -148,6 +166,9 @@ def fit_trajectory_gmm(
         Covariance regulariser (module docstring, "Regulariser").
     points_per_demo : float or None
         Samples one demonstration counts as (module docstring, "Sample weights").
+    max_demos : int, optional
+        Sets of more demonstrations are fitted on phases thinned so that they cost what
+        ``max_demos`` demos cost (:func:`trajectory_design`).
     isotropic : bool
         Isotropic spatial regulariser reference (``True``) or the relative one of
         :func:`~tlfsd_torch.mixture.fit.fit_gmm`.
@@ -167,7 +188,8 @@ def fit_trajectory_gmm(
     """
     t = torch.as_tensor(t)
     _check_sets(sets, t, sample_weight)
-    X, W = trajectory_design(sets, t, points_per_demo=points_per_demo, sample_weight=sample_weight)
+    X, W = trajectory_design(sets, t, points_per_demo=points_per_demo, sample_weight=sample_weight,
+                             max_demos=max_demos)
     kw = dict(sample_weight=W, reg_covar=reg_covar, dtype=dtype, **fit_kwargs)
     if isotropic:
         if "reg_reference" in fit_kwargs:

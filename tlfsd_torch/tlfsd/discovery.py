@@ -30,6 +30,12 @@ clustered once and only the clusters of the top of the dendrogram are kept:
    The candidates do not depend on the chosen number of modes: the model's hazard-based selection
    decides among them, the partition only reports the structure.
 
+Above :data:`LINKAGE_MAX` demos, steps 1-3 run on a stratified subsample of that many (the demos
+ranked by their RMS distance to the mean demo, every ``M / LINKAGE_MAX``-th: spread over the set,
+free of its order and of rigid motions and units); every other demo then joins, in every cut,
+the cluster it is nearest to on average (the linkage's own rule, on ``(M, LINKAGE_MAX)`` distances).
+Time and memory are then linear in ``M``.
+
 Outputs do not depend on the order of the demos (apart from ties between merge heights, which
 real data do not have): labels are canonical (largest cluster first, ties by smallest member) and
 candidates are sorted index tuples in the order (larger first, then lexicographic).
@@ -47,7 +53,11 @@ from torch import Tensor
 
 from ..errors import InputError, NonFiniteInputError
 
-__all__ = ["ModePartition", "discover_modes", "pairwise_rms_distances", "silhouette"]
+__all__ = ["ModePartition", "discover_modes", "pairwise_rms_distances", "silhouette", "LINKAGE_MAX"]
+
+# above this many demos the dendrogram is built on a stratified subsample (module docstring):
+# average linkage needs the (M, M) distances, 800 MB at M = 10^4
+LINKAGE_MAX = 2000
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,6 +91,18 @@ class ModePartition:
     min_silhouette: float
 
 
+def _flat_centred(S: Tensor) -> Tensor:
+    """``(M, T n)`` float64 demos less the mean demo."""
+    X = S.reshape(S.shape[0], -1).to(torch.float64)
+    return X - X.mean(0, keepdim=True)
+
+
+def _rms(X: Tensor, Y: Tensor, T: int) -> Tensor:
+    """``(|X|, |Y|)`` RMS distances per point between rows of ``X`` and ``Y`` (both centred alike)."""
+    D2 = torch.addmm((X * X).sum(-1)[:, None] + (Y * Y).sum(-1)[None, :], X, Y.T, alpha=-2.0).clamp_min_(0.0)
+    return D2.sqrt_().div_(math.sqrt(T))
+
+
 def pairwise_rms_distances(S: Tensor) -> Tensor:
     """Per-point RMS distances between resampled demos.
 
@@ -95,12 +117,8 @@ def pairwise_rms_distances(S: Tensor) -> Tensor:
         ``||S_i - S_j||_F / sqrt(T)`` in the demos' units, float64, symmetric, zero diagonal, on
         ``S``'s device.
     """
-    M, T = S.shape[0], S.shape[1]
-    X = S.reshape(M, -1).to(torch.float64)
-    X = X - X.mean(0, keepdim=True)
-    sq = (X * X).sum(-1)
-    D2 = torch.addmm(sq[:, None] + sq[None, :], X, X.T, alpha=-2.0).clamp_min_(0.0)
-    D = D2.sqrt_().div_(math.sqrt(T))
+    X = _flat_centred(S)
+    D = _rms(X, X, S.shape[1])
     D = D.add(D.T).mul_(0.5)  # exact symmetry whatever the GEMM's rounding; peak 2 (M, M) buffers
     D.fill_diagonal_(0.0)
     return D
@@ -168,6 +186,42 @@ def _top_cuts(D: Tensor, k_max: int) -> list[list[tuple[int, ...]]]:
     return cuts
 
 
+def _stratified(S: Tensor, m: int) -> Tensor:
+    """``(m,)`` increasing indices of demos spread over the set (module docstring)."""
+    X = _flat_centred(S)
+    order = torch.argsort((X * X).sum(-1), stable=True)
+    pick = order[torch.linspace(0, S.shape[0] - 1, m, dtype=torch.float64, device=S.device).round().long()]
+    return torch.sort(pick).values
+
+
+def _assigned(cuts: list[list[tuple[int, ...]]], S: Tensor, sub: Tensor) -> list[list[tuple[int, ...]]]:
+    """The cuts of the subsample ``sub`` extended to every demo of ``S``: each joins the cluster it is
+    nearest to on average; the subsample's demos keep theirs. Distances in blocks of
+    :data:`LINKAGE_MAX` rows (memory bounded)."""
+    M, m = S.shape[0], sub.numel()
+    X = _flat_centred(S)
+    Xs = X[sub]
+    means = []  # per cut: (m, k) one-hot of the subsample's clusters over their sizes
+    owns = []
+    for cut in cuts:
+        own = torch.empty(m, dtype=torch.long, device=S.device)
+        for j, members in enumerate(cut):
+            own[list(members)] = j
+        A = torch.nn.functional.one_hot(own, len(cut)).to(X.dtype)
+        means.append(A / A.sum(0))
+        owns.append(own)
+    labels = [torch.empty(M, dtype=torch.long, device=S.device) for _ in cuts]
+    for lo in range(0, M, LINKAGE_MAX):
+        Dx = _rms(X[lo: lo + LINKAGE_MAX], Xs, S.shape[1])  # (block, m)
+        for lab, A in zip(labels, means, strict=True):
+            lab[lo: lo + LINKAGE_MAX] = (Dx @ A).argmin(-1)
+    out = []
+    for cut, lab, own in zip(cuts, labels, owns, strict=True):
+        lab[sub] = own
+        out.append(sorted(tuple((lab == j).nonzero()[:, 0].tolist()) for j in range(len(cut))))
+    return out
+
+
 def _labels_of(cut: list[tuple[int, ...]], M: int, device: torch.device) -> Tensor:
     """Canonical labels ``(M,)`` of a cut: largest cluster 0, ties broken by the smallest member."""
     labels = torch.empty(M, dtype=torch.long)
@@ -225,10 +279,14 @@ def discover_modes(
     """
     _check(S, max_modes, min_fraction, min_silhouette)
     M = S.shape[0]
-    D = pairwise_rms_distances(S)
+    sub = _stratified(S, LINKAGE_MAX) if M > LINKAGE_MAX else None
+    D = pairwise_rms_distances(S if sub is None else S[sub])
+    m = D.shape[0]
     cuts = _top_cuts(D, max_modes)
     # silhouettes of the cuts that have a non-singleton cluster and at least two clusters
-    sils = tuple(silhouette(D, _labels_of(cut, M, D.device), len(cut)) for cut in cuts[1:] if len(cut) < M)
+    sils = tuple(silhouette(D, _labels_of(cut, m, D.device), len(cut)) for cut in cuts[1:] if len(cut) < m)
+    if sub is not None:
+        cuts = _assigned(cuts, S, sub)
     best = max(range(len(sils)), key=lambda i: sils[i], default=None)
     score = sils[best] if best is not None else math.nan
     chosen = cuts[best + 1] if best is not None and score >= min_silhouette else cuts[0]

@@ -23,10 +23,13 @@ from ..quadratic.coordinates import coordinate_stencil
 from ..quadratic.objective import stencil_apply
 from .modes import mode_groups
 
-__all__ = ["Encoding", "Encodings", "POINTS_PER_DEMO", "encode_sets", "encode_demos", "ENCODING_FIELDS"]
+__all__ = ["Encoding", "Encodings", "POINTS_PER_DEMO", "MAX_DEMOS", "encode_sets", "encode_demos", "ENCODING_FIELDS"]
 
 # every demonstration counts as this many samples in the GMM, whatever T is (BIC's K is T-independent)
 POINTS_PER_DEMO = 50.0
+# a set of more demos is fitted on thinned phases (every demo kept, each with its weight), so that
+# a fit costs what this many demos cost: the GMM's statistics are sums over ~10^5 points by then
+MAX_DEMOS = 1000
 ENCODING_FIELDS = ("mean", "cov", "precision")
 
 
@@ -169,7 +172,8 @@ def encode_sets(sets: list[Tensor], members: list[tuple[int, ...]], t: Tensor, c
         One per set, symmetrised covariance and precision.
     """
     params = fit_trajectory_gmm(sets, t, n_components=config.n_components, k_range=config.k_range,
-                                reg_covar=config.reg_covar, points_per_demo=POINTS_PER_DEMO)
+                                reg_covar=config.reg_covar, points_per_demo=POINTS_PER_DEMO,
+                                max_demos=MAX_DEMOS)
     mean, cov = gmr(params, t, in_dims=1, covariance=config.covariance)
     cov = 0.5 * (cov + cov.transpose(-1, -2))
     prec = torch.linalg.inv(cov)
