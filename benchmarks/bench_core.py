@@ -127,8 +127,49 @@ def _clearance_case(add, R: int, n: int) -> None:
     abs_ = scipy_banded(Hb) * 1000
     rhs = torch.randn(1000, 100, n, dtype=torch.float64)
     base = timeit(lambda: scipy_loop(abs_, rhs), 3, warmup=1)
-    add(f"1000 starts, rescue n={n}, clearance active in {frac:.0%}", timeit(lambda: model.reproduce(many),
-        max(3, R // 4)), base, "LAPACK banded solve loop (x1000)", target=50.0)
+    ours = timeit(lambda: model.reproduce(many), max(3, R // 4))
+    add(f"1000 starts, rescue n={n}, clearance active in {frac:.0%}", ours, base, "LAPACK banded solve loop (x1000)",
+        target=50.0)
+    quad = TLFSD(n_points=100, failure="weight").fit(task.successful, task.failed)
+    quad.reproduce(many)
+    q = timeit(lambda: quad.reproduce(many), max(3, R // 4))
+    add(f"  (same 1000 starts, quadratic only: goal ours <= 2x, {ours / q:.1f}x)", ours, q,
+        "1000 starts, failure='weight'", target=2 * q)
+    add(f"  (1000 starts, quadratic only: goal <= 1/10 of the LAPACK loop, {q / base:.2f})", q, base,
+        "LAPACK banded solve loop (x1000)", target=0.1 * base)
+
+
+def _lift(task, n: int):
+    """A 3-D task's demos and constraints rotated into ``n`` dimensions (an orthonormal 3-frame)."""
+    Q = np.linalg.qr(np.random.default_rng(0).standard_normal((n, n)))[0][:, :3]
+    lift = lambda D: np.asarray(D) @ Q.T  # noqa: E731
+    return ([lift(D) for D in task.successful], [lift(D) for D in task.failed],
+            {k: lift(v) for k, v in task.constraints.items()})
+
+
+def first_rows(add, R: int) -> None:
+    """The first reproduction after a fit (every plan built then), n = 3 and n = 7, against a warm one."""
+    for n, target in ((3, 50.0), (7, 150.0)):
+        S, F, cons = _lift(make_task("multimodal", seed=3, n=3), n)
+        models = [TLFSD(n_points=100).fit(S, F) for _ in range(max(3, R // 4))]
+        first = [timeit(lambda m=m, c=cons: m.reproduce(c), 1, warmup=0) for m in models]
+        warm = timeit(lambda m=models[0], c=cons: m.reproduce(c), R)
+        add(f"first reproduction after fit, multimodal n={n} ({len(models[0].modes_)} modes)",
+            sorted(first)[len(first) // 2], warm, "the same call, warm", target=target)
+
+
+def fig1_rows(add, R: int) -> None:
+    """The paper's Fig. 1 with defaults against the same model's quadratic alone (``failure="weight"``)."""
+    from tlfsd_torch.paper.reaching import fig1_problem
+
+    S, F, cons, _, T, _ = fig1_problem()
+    full = TLFSD(n_points=T).fit(S, F)
+    quad = TLFSD(n_points=T, failure="weight").fit(S, F)
+    full.reproduce(cons)
+    quad.reproduce(cons)
+    q = timeit(lambda: quad.reproduce(cons), R)
+    add("Fig. 1, defaults (one reproduction)", timeit(lambda: full.reproduce(cons), R), q,
+        "Fig. 1, quadratic only", target=2 * q)
 
 
 def per_call_rows(add, model: TLFSD, cons: dict, R: int) -> list[float]:
@@ -189,8 +230,10 @@ def main() -> None:
     add("1000 starts, shared indices, failure_strength=0.5", timeit(lambda: fixed.reproduce(many), R),
         target=10.0)
 
-    # --- the clearance from the failed set: rescue tasks where it is active
+    # --- the clearance from the failed set: rescue tasks where it is active; Fig. 1; first reproductions
     clearance_rows_(add, R)
+    fig1_rows(add, R)
+    first_rows(add, R)
 
     # --- solver-level: 1000 independent problems T=100, n=3
     Hb = random_spd_band(1000, 100, 3)
