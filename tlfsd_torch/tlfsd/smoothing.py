@@ -11,7 +11,7 @@ and where the demos allow it, it is the fixed default ``0.01``.
 
 The test is free of units and of ``T`` (a Mahalanobis test on a scale-free grid), reads no
 failed demo (a successful-only model gets the same choice), and costs one batched factorisation
-of ``len(GRID)`` bands per mode, once per fitted state and settings (kept in the memo). A model
+of ``len(GRID)`` bands per mode (all modes in one batch), once per fitted state and settings (kept in the memo). A model
 fitted on failed demos only has no such tube: it uses :data:`FALLBACK` (a raw ``lam`` replaces the
 smoothness altogether).
 """
@@ -49,26 +49,37 @@ def tube_excess(X: Tensor, mean: Tensor, precision: Tensor, radius2: float) -> T
     return torch.einsum("...ti,tij,...tj->...t", r, precision, r).amax(-1) / radius2
 
 
-def choose_smoothness(problem: Problem, c: int, A: Tensor, a: Tensor, lam_of: Callable[[float], float]) -> float:
-    """The smoothness of mode ``c`` (module docstring).
+def choose_smoothness(problem: Problem, A: Tensor, a: Tensor, lam_of: Callable[[int, float], float]
+                      ) -> tuple[float, ...]:
+    """The smoothness of every mode (module docstring), all modes in one batched factorisation.
 
-    ``A (T, p+1, n, n)``, ``a (T, n)``: the mode's successful bands without the elastic term;
-    ``lam_of(s)``: the elastic weight ``lambda`` that smoothness ``s`` gives the mode.
+    ``A (C, T, p+1, n, n)``, ``a (C, T, n)``: the modes' successful bands without the elastic term;
+    ``lam_of(c, s)``: the elastic weight ``lambda`` that smoothness ``s`` gives mode ``c``.
     """
-    T, n, p = problem.T, problem.n, problem.config.bandwidth
+    C, T, n, p = A.shape[0], problem.T, problem.n, problem.config.bandwidth
     dt, dev = problem.dtype, problem.device
-    enc = problem.modes[c]
-    S = demo_cover(problem.state.successful[list(enc.members)], MAX_MEMBERS)  # (R, T, n)
-    r = S - enc.mean
-    radius2 = float(torch.einsum("mti,tij,mtj->mt", r, enc.precision, r).amax())
-    if not radius2 > 0:
-        return GRID[0]
-    lams = torch.tensor([lam_of(s) for s in GRID], dtype=dt, device=dev)
-    H = A[None] + elastic_band(T, n, lams, p=p, dtype=dt, device=dev)  # (G, T, p+1, n, n)
-    cons = Constraints(torch.tensor([0, T - 1], device=dev), S[:, [0, -1]], True)
+    G = len(GRID)
     exact = ConstraintTreatment("exact")
-    rhs = exact.rhs(H, a.expand(len(GRID), T, n), cons)  # (G, T, n, R)
-    X = banded_cholesky(exact.matrix(H, cons)).solve(rhs).movedim(-1, 1)  # (G, R, T, n)
-    excess = tube_excess(X, enc.mean, enc.precision, radius2).amax(-1)  # (G,)
-    inside = torch.nonzero(excess <= 1.0 + 1e-9)
-    return GRID[int(inside[0])] if inside.numel() else GRID[-1]
+    ends = torch.tensor([0, T - 1], device=dev)
+    lams = torch.tensor([[lam_of(c, s) for s in GRID] for c in range(C)], dtype=dt, device=dev)  # (C, G)
+    H = A[:, None] + elastic_band(T, n, lams.reshape(-1), p=p, dtype=dt, device=dev).reshape(C, G, *A.shape[1:])
+    covers, radii, rhs = [], [], []
+    for c, enc in enumerate(problem.modes):
+        S = demo_cover(problem.state.successful[list(enc.members)], MAX_MEMBERS)  # (R_c, T, n)
+        r = S - enc.mean
+        covers.append(S.shape[0])
+        radii.append(float(torch.einsum("mti,tij,mtj->mt", r, enc.precision, r).amax()))
+        rhs.append(exact.rhs(H[c], a[c].expand(G, T, n), Constraints(ends, S[:, [0, -1]], True)))  # (G, T, n, R_c)
+    Rmax = max(covers)
+    # the modes' right-hand sides padded to the largest cover (zero columns, ignored below)
+    B = torch.stack([torch.nn.functional.pad(b, (0, Rmax - b.shape[-1])) for b in rhs])  # (C, G, T, n, Rmax)
+    X = banded_cholesky(exact.matrix(H, Constraints(ends, a.new_zeros(1, 2, n), True))).solve(B).movedim(-1, 2)
+    out = []
+    for c, enc in enumerate(problem.modes):
+        if not radii[c] > 0:
+            out.append(GRID[0])
+            continue
+        excess = tube_excess(X[c, :, : covers[c]], enc.mean, enc.precision, radii[c]).amax(-1)  # (G,)
+        inside = torch.nonzero(excess <= 1.0 + 1e-9)
+        out.append(GRID[int(inside[0])] if inside.numel() else GRID[-1])
+    return tuple(out)

@@ -246,9 +246,7 @@ def mode_smoothness(problem: Problem) -> tuple[float, ...]:
 
     def build() -> tuple[float, ...]:
         A, a = _data_bands(problem, C, None, None)[:2]
-        return tuple(choose_smoothness(problem, c, A[c], a[c],
-                                       lambda s, c=c: float(elastic_weight(problem, c, smoothness=s)))
-                     for c in range(C))
+        return choose_smoothness(problem, A, a, lambda c, s: float(elastic_weight(problem, c, smoothness=s)))
 
     return problem.cached(("mode_smoothness",), build)
 
