@@ -187,3 +187,20 @@ def test_quantile_equals_torch_quantile():
         x = torch.rand(*shape, generator=g, dtype=torch.float64)
         for q in (0.0, 0.1, 0.5, 0.93, 1.0):
             torch.testing.assert_close(phase_quantile(x, q, dim), x.quantile(q, dim=dim), rtol=0, atol=1e-15)
+
+
+def test_demo_cover_of_many_demos_comes_from_a_stratified_pool_free_of_order(monkeypatch):
+    import tlfsd_torch.tlfsd.modes as modes_mod
+
+    gen = torch.Generator().manual_seed(3)
+    S = torch.randn(300, 20, 2, generator=gen, dtype=torch.float64).cumsum(1)
+    full = modes_mod.demo_cover(S, 8)
+    monkeypatch.setattr(modes_mod, "COVER_POOL", 100)
+    pooled = modes_mod.demo_cover(S, 8)
+    assert pooled.shape == (8, 20, 2)
+    assert all(bool((S == c).all((1, 2)).any()) for c in pooled)  # demos of the set
+    perm = torch.randperm(300, generator=gen)
+    again = modes_mod.demo_cover(S[perm], 8)
+    assert torch.equal(again, pooled)  # free of the order
+    monkeypatch.setattr(modes_mod, "COVER_POOL", 300)
+    assert torch.equal(modes_mod.demo_cover(S, 8), full)  # at most the pool: the plain cover

@@ -53,7 +53,7 @@ from torch import Tensor
 
 from ..errors import InputError, NonFiniteInputError
 
-__all__ = ["ModePartition", "discover_modes", "pairwise_rms_distances", "silhouette", "LINKAGE_MAX"]
+__all__ = ["ModePartition", "discover_modes", "pairwise_rms_distances", "silhouette", "stratified", "LINKAGE_MAX"]
 
 # above this many demos the dendrogram is built on a stratified subsample (module docstring):
 # average linkage needs the (M, M) distances, 800 MB at M = 10^4
@@ -186,8 +186,10 @@ def _top_cuts(D: Tensor, k_max: int) -> list[list[tuple[int, ...]]]:
     return cuts
 
 
-def _stratified(S: Tensor, m: int) -> Tensor:
-    """``(m,)`` increasing indices of demos spread over the set (module docstring)."""
+def stratified(S: Tensor, m: int) -> Tensor:
+    """``(m,)`` increasing indices of ``m`` of the demos ``S (M, T, n)`` spread over the set: ranked by
+    their RMS distance to the mean demo, every ``M / m``-th (free of the order, of rigid motions and
+    of units; ``m <= M``)."""
     X = _flat_centred(S)
     order = torch.argsort((X * X).sum(-1), stable=True)
     pick = order[torch.linspace(0, S.shape[0] - 1, m, dtype=torch.float64, device=S.device).round().long()]
@@ -279,7 +281,7 @@ def discover_modes(
     """
     _check(S, max_modes, min_fraction, min_silhouette)
     M = S.shape[0]
-    sub = _stratified(S, LINKAGE_MAX) if M > LINKAGE_MAX else None
+    sub = stratified(S, LINKAGE_MAX) if M > LINKAGE_MAX else None
     D = pairwise_rms_distances(S if sub is None else S[sub])
     m = D.shape[0]
     cuts = _top_cuts(D, max_modes)

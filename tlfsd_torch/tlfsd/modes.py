@@ -23,7 +23,7 @@ import math
 import torch
 from torch import Tensor
 
-from .discovery import ModePartition, discover_modes
+from .discovery import ModePartition, discover_modes, stratified
 
 __all__ = ["discover", "mode_groups", "nearest_distances", "farthest_points", "hazard_points", "select_mode",
            "among_demos", "phase_distances", "failure_side", "set_aside", "largest_near", "phase_quantile",
@@ -46,6 +46,8 @@ FAILURE_SIDE_MAX = 0.1
 SET_ASIDE_ALL = 256
 # demos that test compares with at most (a farthest-point cover of the set): reproduce stays independent of M
 AMONG_DEMOS_MAX = 64
+# a cover of more demos is drawn from a stratified pool of this many (its cost then does not grow with M)
+COVER_POOL = 1000
 
 
 def discover(S: Tensor, selection: str) -> ModePartition | None:
@@ -311,13 +313,17 @@ def largest_near(score: Tensor, mode_size: Tensor) -> Tensor:
 def demo_cover(S: Tensor, k: int = AMONG_DEMOS_MAX) -> Tensor:
     """At most ``k`` of the demos ``S (M, T, n)``: all of them when ``M <= k``, else a
     farthest-point cover (:func:`farthest_points` on the whole paths, from the demo farthest from
-    the mean path), so that :func:`among_demos` costs the same whatever ``M``. A nearest-demo
-    distance to the cover overestimates the one to all demos by at most the cover's radius: with
+    the mean path; above :data:`COVER_POOL` demos, of a stratified pool of that many), so that
+    :func:`among_demos` costs the same whatever ``M``. A nearest-demo
+    distance to the cover overestimates the one to the demos it covers by at most its radius: with
     many demos the test can only fall back to the relative score more often, never keep the whole
     set where all demos would not."""
     M = S.shape[0]
     if M <= k:
         return S
+    if M > COVER_POOL:  # the cover of a stratified pool (discovery.stratified): bounded cost
+        S = S[stratified(S, COVER_POOL)]
+        M = COVER_POOL
     flat = S.reshape(M, -1)
     first = int(((flat - flat.mean(0)) ** 2).sum(-1).argmax())
     return S[farthest_points(flat, k, first)]
