@@ -271,7 +271,9 @@ class TLFSD(FittedModule):
         cons = parse(problem, constraints)
         sol = reproduce_direct(problem, cons, tensors) if tensors else solve(problem, cons)
         sol, cleared = clear(problem, sol)  # the failed set's clearance (tlfsd_torch.clearance)
-        if not torch.isfinite(sol.X).all():
+        # a finite sum means every entry is finite (NaN and inf propagate); only an overflowing sum of
+        # finite entries needs the full test
+        if not bool(torch.isfinite(sol.X.detach().sum())) and not bool(torch.isfinite(sol.X).all()):
             raise FloatingPointError("non-finite reproduction; please report this with your data")
         X = sol.X if cons.batched else sol.X[0]
         if not return_info:

@@ -223,15 +223,15 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
     if C == 1 or hazard is None:
         return torch.zeros(R, dtype=torch.long, device=cv.device)
     T, n, kn = BK.shape[1], BK.shape[2], BK.shape[3]
+    cv = cv.detach()  # a discrete choice: nothing to differentiate (and the distances write in place)
     step = max(1, T // 20)  # the score needs the shape, not every point
     B0s, BKs = B0[:, ::step].reshape(C, -1, 1), BK[:, ::step].reshape(C, -1, kn)
     Ts = B0s.shape[1] // n
     centre = hazard.mean(0)  # the cancellation in |x|^2 + |h|^2 - 2 x.h at the hazard's scale (float32)
     hz = hazard - centre
     X = (B0s + BKs @ cv.T).reshape(C, Ts, n, R).transpose(2, 3).reshape(-1, n) - centre  # (C Ts R, n)
-    d2 = torch.addmm((hz * hz).sum(-1)[None], X, hz.T, alpha=-2.0)  # |h|^2 - 2 x.h
     ones = X.new_ones(n)  # |x|^2 as a matrix-vector product: a row sum over n <= 3 is ten times slower
-    d = (d2.amin(-1) + X.square() @ ones).clamp(min=0).sqrt().reshape(C, Ts, R)
+    d = (_nearest_sq(X, hz) + X.square() @ ones).clamp(min=0).sqrt().reshape(C, Ts, R)
     score = phase_quantile(d, 0.1, 1)  # (C, R)
     Xc = X.reshape(C, Ts, R, n) + centre  # (C, Ts, R, n)
     if successful is not None and failed is not None and failed.shape[0]:
@@ -241,6 +241,22 @@ def select_mode(B0: Tensor, BK: Tensor, cv: Tensor, hazard: Tensor | None, mode_
         return chosen
     among = among_demos(Xc[0], successful[:, ::step], d[0]) & (score[0] > -math.inf)
     return torch.where(among, torch.zeros_like(chosen), chosen)
+
+
+def _nearest_sq(X: Tensor, hz: Tensor) -> Tensor:
+    """``min_h (|h|^2 - 2 x.h)`` for every row of ``X (P, n)`` against ``hz (H, n)``, ``(P,)``.
+
+    Laid out ``(H, block)`` and reduced over the first axis, in blocks of about 2^18 entries: a
+    minimum across rows is elementwise (vectorised) and the block stays in cache; a reduction over
+    a last axis of ``H`` ~ 24 is not (twice the time of the plain ``addmm(...).amin(-1)``).
+    """
+    hh = (hz * hz).sum(-1)[:, None]  # (H, 1)
+    P = X.shape[0]
+    b = max(1024, (1 << 18) // max(1, hz.shape[0]))
+    out = X.new_empty(P)
+    for i in range(0, P, b):
+        torch.amin(torch.addmm(hh, hz, X[i: i + b].T, alpha=-2.0), 0, out=out[i: i + b])
+    return out
 
 
 def set_aside(X: Tensor, score: Tensor, mode_size: Tensor, S: Tensor, F: Tensor) -> Tensor:
