@@ -10,8 +10,9 @@ precomputed in the same basis (:func:`~tlfsd_torch.tlfsd.budget.budget_metric`).
 Plans are built lazily, in two stages, because only the modes a reproduction chooses need their
 grid: :func:`build_selection` solves every mode at ``eta = 0`` (one factorisation each: what the
 mode choice reads), and :func:`build_plan` then builds ``eta*``, the grid and its basis for the
-chosen modes only (``Plan.modes``). The grid's ``eta = 0`` factor is the selection's, so a plan of
-all modes equals the single-stage plan.
+chosen modes only (``Plan.modes``). The selection equals every plan's ``eta = 0`` column (to
+rounding: the same band, factored in another batch), and a plan of some modes equals those rows of
+the plan of all (tests).
 
 Both are kept in the model's memo (:meth:`~tlfsd_torch.tlfsd.problem.Problem.cached`) by
 constraint indices (and chosen modes), under the settings they were built with: a changed
