@@ -166,3 +166,17 @@ def test_a_saddle_is_flagged_and_the_model_falls_back_to_the_general_solver():
     X, info = model.reproduce(many, return_info=True)
     assert bool(info["clearance"]["certified"].all())
     torch.testing.assert_close(X.detach(), ref.x, rtol=0, atol=1e-9 * float(rows.length.max()))
+
+
+def test_working_set_is_a_stable_sorts_first_columns():
+    from tlfsd_torch.clearance.rows import working_set
+
+    g = torch.Generator().manual_seed(0)
+    for p in (0.0, 0.03, 0.5, 1.0):
+        sel = torch.rand(50, 40, generator=g) < p
+        sel[0] = False
+        idx, valid = working_set(sel)
+        w = max(int(sel.sum(-1).max()), 1)
+        ref = torch.argsort((~sel).to(torch.int8), dim=-1, stable=True)[:, :w]
+        assert torch.equal(idx, ref)
+        assert torch.equal(valid, torch.arange(w)[None] < sel.sum(-1)[:, None])

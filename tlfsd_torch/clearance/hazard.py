@@ -202,13 +202,16 @@ def _slack(problem: Problem, sol: Solution, ref: Tensor, mf: Tensor) -> Tensor:
     return slack
 
 
-def _length(cons: Constraints, ref: Tensor) -> Tensor:
-    """``(R,)`` the chord of the first and last constraint (else of the reference), never 0."""
+def _length(cons: Constraints, ref: Tensor, extent: Tensor | None = None) -> Tensor:
+    """``(R,)`` the chord of the first and last constraint (else of the reference), never 0.
+
+    ``extent (R,)``: the diagonal of each reference's bounding box, if at hand (else computed)."""
     if cons.index.numel() >= 2:
         L = (cons.value[:, -1] - cons.value[:, 0]).norm(dim=-1)
     else:
         L = (ref[:, -1] - ref[:, 0]).norm(dim=-1)
-    extent = (ref.amax(1) - ref.amin(1)).norm(dim=-1)
+    if extent is None:
+        extent = (ref.amax(1) - ref.amin(1)).norm(dim=-1)
     L = torch.where(L > 1e-9 * extent, L, extent)
     return torch.where(L > 0, L, torch.ones_like(L))
 
@@ -227,7 +230,12 @@ def clearance_rows(problem: Problem, sol: Solution) -> ClearanceRows:
     fl = default_floor(problem.config, bool(problem.modes))
     base, fb, ref = _mode_rows(problem, sol, fl > 0)
     mf = problem.failed.mean.detach()
-    L = _length(cons, ref).detach()
+    if problem.modes:  # the references are the modes' means: their extents once per mode
+        ext = problem.cached(("mode_extents",), lambda: torch.stack(
+            [(e.mean.amax(0) - e.mean.amin(0)).norm() for e in problem.modes]), per_config=False)
+        L = _length(cons, ref, ext[sol.mode]).detach()
+    else:
+        L = _length(cons, ref).detach()
     ramp = problem.cached((cons.key, "ramp"), lambda: clearance_ramp(cons.index, T, cfg.clearance_ramp, sol.X.detach()))
     r0 = torch.maximum(base, fl * L[:, None]) if fl > 0 else base.clamp_min(0.0)
     m = _repellers(problem, R, fl > 0)

@@ -198,7 +198,11 @@ def working_set(sel: Tensor) -> tuple[Tensor, Tensor]:
     their validity ``(R, w)`` bool; ``w >= 1``."""
     count = sel.sum(-1)
     w = max(int(count.max()), 1) if sel.numel() else 1
-    order = torch.argsort((~sel).to(torch.int8), dim=-1, stable=True)[:, :w]
+    Q = sel.shape[-1]
+    # the selected entries in order, then the others in order (a stable argsort's first w): the top w
+    # of 2Q - j (selected) and Q - j (not), about twice as fast as the sort for w << Q
+    score = torch.where(sel, 2 * Q, Q) - torch.arange(Q, device=sel.device)
+    order = torch.topk(score, min(w, Q), dim=-1).indices
     valid = torch.arange(w, device=sel.device)[None, :] < count[:, None]
     return order, valid
 
